@@ -2,10 +2,13 @@
 
     python launch/evaluate.py expert --episodes 10
     python launch/evaluate.py random --suite open_drawer,lift_can --episodes 4
-    python launch/evaluate.py runs/gam/ckpt --perturb camera:1,3,5 lighting noise:5
+    python launch/evaluate.py runs/gam/policy --perturb camera:1,3,5 lighting noise:5
+    python launch/evaluate.py gam_libero.pt --t5 /ckpt/t5-base --allow-pickle
 
 CHECKPOINT is ``expert`` (the scripted experts, closed loop on privileged state),
-``random`` (uniform actions) or a GAM checkpoint directory. Writes ``report.json``
+``random`` (uniform actions), a policy directory (:func:`gam_jax.policy.save_policy`)
+or a reference GAM training checkpoint (``.pt``), both read by
+:func:`gam_jax.policy.load_policy`. Writes ``report.json``
 (success per task, per perturbation axis and level, per both, mean episode length),
 ``rollouts.mp4`` (a grid of the first ``video_envs`` worlds, green frame = success) and
 ``rollouts.png`` (its last frame) into ``--out``. Deterministic given ``--seed``.
@@ -24,7 +27,7 @@ import tyro
 class Args:
     """Evaluation.
 
-    checkpoint: ``expert``, ``random`` or a GAM checkpoint directory.
+    checkpoint: ``expert``, ``random``, a policy directory or a reference ``.pt``.
     suite: suite name (``all``) or comma-separated task names.
     episodes: episodes per task and perturbation level.
     perturb: e.g. ``camera:1,3,5 lighting noise:5`` (levels 1-5 if none given).
@@ -35,6 +38,10 @@ class Args:
     out: output directory.
     video_envs: worlds of the first batch recorded into the video grid (0: none).
     video_size: video tile resolution.
+    t5: T5 checkpoint directory or hub id, overriding the one the checkpoint names.
+    tokenizer: ``hf`` or ``bytes``; default: the checkpoint's.
+    allow_pickle: let a reference ``.pt`` run pickle code (trusted files only).
+    use_ema: reference ``.pt``: evaluate the EMA weights.
     """
 
     checkpoint: tyro.conf.Positional[str]
@@ -49,6 +56,10 @@ class Args:
     out: str = "runs/eval"
     video_envs: int = 8
     video_size: int = 128
+    t5: str | None = None
+    tokenizer: str | None = None
+    allow_pickle: bool = False
+    use_ema: bool = False
 
 
 def make_policy(args: Args, control):
@@ -63,16 +74,27 @@ def make_policy(args: Args, control):
         raise FileNotFoundError(
             f"checkpoint {path} does not exist (use 'expert', 'random' or a GAM checkpoint)"
         )
-    import gam_jax.policy as gp
+    from gam_jax.policy import load_policy
 
-    loader = getattr(gp, "load_policy", None)
-    if loader is None:
-        raise NotImplementedError(
-            "loading a GAM checkpoint needs gam_jax.policy.load_policy(path, num_envs=...), "
-            "which has not landed (requested in docs/requests/gam.md); evaluate 'expert' "
-            "or 'random', or wrap a Policy in gam_jax.sim.policies.GAMPolicy from Python"
+    policy = load_policy(
+        path,
+        num_envs=args.num_envs,
+        t5=args.t5,
+        tokenizer=args.tokenizer,
+        use_ema=args.use_ema,
+        allow_pickle=args.allow_pickle,
+    )
+    if policy.config.image_size != args.image_size:
+        raise ValueError(
+            f"{path}: the policy sees {policy.config.image_size} px images; "
+            f"run with --image-size {policy.config.image_size}"
         )
-    return policies.GAMPolicy(loader(path, num_envs=args.num_envs), control)
+    if args.chunk > policy.config.chunk:
+        raise ValueError(
+            f"{path}: the policy predicts {policy.config.chunk} actions per call; "
+            f"--chunk {args.chunk} would run past them (use --chunk <= {policy.config.chunk})"
+        )
+    return policies.GAMPolicy(policy, control)
 
 
 def main(args: Args) -> int:

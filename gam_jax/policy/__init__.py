@@ -1,7 +1,9 @@
 """GAM rollouts: a batched Policy (reset / act) over one jitted step with KV caching,
-observation validation and action denormalisation. See :mod:`gam_jax.policy.policy`.
+observation validation and action denormalisation (:mod:`gam_jax.policy.policy`), and
+policy checkpoints (:mod:`gam_jax.policy.checkpoint`: ``save_policy`` / ``load_policy``).
 """
 
+from gam_jax.policy.checkpoint import load_policy, save_policy, text_encoder_from
 from gam_jax.policy.normalization import NormStats
 from gam_jax.policy.policy import Policy, PolicyConfig
 from gam_jax.policy.step import init_state, language_state, step
@@ -14,6 +16,9 @@ __all__ = [
     "PolicyConfig",
     "init_state",
     "language_state",
+    "load_policy",
+    "save_policy",
     "step",
+    "text_encoder_from",
     "validate_observation",
 ]

@@ -61,3 +61,33 @@ def test_evaluate_command_line(tmp_path):
     assert report["episodes"] == 4 and set(report["per_perturbation"]) == {"none", "noise"}
     assert report["per_task"]["lift_can"]["mean_length"] == tasks.TASKS["lift_can"].max_steps
     assert (out / "rollouts.mp4").stat().st_size > 1000 and (out / "rollouts.png").exists()
+
+
+@pytest.mark.slow
+def test_evaluate_a_saved_gam_policy(tmp_path):
+    """A policy directory (gam-small, random weights, 28 px) through launch/evaluate.py."""
+    pytest.importorskip("transformers")
+    from gam_jax.policy import save_policy
+    from tests.policy import tiny
+
+    cfg, params = tiny.config_and_params(chunk=4)
+    policy_dir = save_policy(
+        tmp_path / "policy", cfg, params, tiny.ACTION_STATS, tiny.PROPRIO_STATS,
+        t5=tiny.write_t5(tmp_path / "t5"), tokenizer="bytes", bundle_t5=True,
+    )  # fmt: skip
+    out = tmp_path / "eval"
+    args = ["--suite", "lift_can", "--episodes", "2", "--num-envs", "2", "--chunk", "4"]
+    args += ["--image-size", str(tiny.S), "--video-envs", "0", "--out", str(out)]
+    cmd = [sys.executable, str(ROOT / "launch/evaluate.py"), str(policy_dir), *args]
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1500, env=env, cwd=ROOT)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    report = json.loads((out / "report.json").read_text())
+    assert report["episodes"] == 2 and report["checkpoint"] == str(policy_dir)
+    assert 0 < report["per_task"]["lift_can"]["mean_length"] <= tasks.TASKS["lift_can"].max_steps
+    # A policy that sees other image sizes is refused with the size to use.
+    bad = subprocess.run(
+        [*cmd[:3], "--image-size", "32", "--out", str(out)], capture_output=True, text=True,
+        timeout=600, env=env, cwd=ROOT,
+    )  # fmt: skip
+    assert bad.returncode != 0 and f"--image-size {tiny.S}" in bad.stdout + bad.stderr
