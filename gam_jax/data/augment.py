@@ -341,8 +341,14 @@ def color_jitter(x, u, cfg: AugmentConfig):
 
 
 def to_uint8(x):
+    """[0, 1] float -> uint8, rounded half up.
+
+    Through int32: XLA's CPU backend converts float32 -> int32 with vector instructions
+    but float32 -> uint8 one element at a time (about 2x the cost of the whole cast).
+    The value is in [0.5, 255.5] after the clip, so both paths truncate to the same byte.
+    """
     t = tf()
-    return t.cast(t.clip_by_value(x, 0.0, 1.0) * 255.0 + 0.5, t.uint8)
+    return t.cast(t.cast(t.clip_by_value(x, 0.0, 1.0) * 255.0 + 0.5, t.int32), t.uint8)
 
 
 # --- stage 1: any-size frames -> (S, S) ---------------------------------------------------
@@ -486,19 +492,31 @@ def prepare_depth_frames(strings, rgb_ok, rgb_hw, p: ViewParams, cfg: AugmentCon
 @functools.cache
 def _view_finisher(cfg: AugmentConfig, train: bool, rotate_it: bool):
     t = tf()
+    rotate_it = train and rotate_it
 
-    def finish(x, valid, angle, jitter_u):
-        """x (F, S, S, 3) uint8, valid (F,), jitter_u (F, 4) -> (F, S, S, 3) uint8."""
-        x = t.cast(x, t.float32) / 255.0
-        if train and rotate_it:
-            x = rotate(x, angle)
+    def rotate_frames(x, angle):
+        """x (F, S, S, 3) uint8 -> rotated (F, S, S, 3) float32 in [0, 1]."""
+        return rotate(t.cast(x, t.float32) / 255.0, angle)
+
+    def colour(x, valid, jitter_u):
+        """x (F, S, S, 3) float32 in [0, 1] (or uint8), valid (F,), jitter_u (F, 4)
+        -> (F, S, S, 3) uint8."""
+        if x.dtype == t.uint8:
+            x = t.cast(x, t.float32) / 255.0
         if train and cfg.jitters:
             x = color_jitter(x, jitter_u, cfg)
         return to_uint8(x * t.cast(valid, t.float32)[:, None, None, None])
 
     # One compiled call per view: XLA's CPU backend fuses two views' chains into one
-    # loop that recomputes the colour math several times over (3x slower).
-    return t.function(finish, jit_compile=cfg.xla, autograph=False)
+    # loop that recomputes the colour math several times over (3x slower). For the
+    # same reason the rotation is its own compiled call: fused with the jitter, XLA
+    # keeps the four bilinear gathers in a pixel-major layout and re-reads them with a
+    # stride in every colour step (2.4 vs 1.2 CPU ms a frame for both calls apart).
+    colour_fn = t.function(colour, jit_compile=cfg.xla, autograph=False)
+    if not rotate_it:
+        return lambda x, valid, angle, jitter_u: colour_fn(x, valid, jitter_u)
+    rotate_fn = t.function(rotate_frames, jit_compile=cfg.xla, autograph=False)
+    return lambda x, valid, angle, jitter_u: colour_fn(rotate_fn(x, angle), valid, jitter_u)
 
 
 @functools.cache
