@@ -264,7 +264,8 @@ def _cubic_taps(n_in, n_out, a: float = -0.75):
 
 
 def resize_bicubic(img, size: int, kernel: str = "tf"):
-    """(h, w, ch) float32 -> (S, S, ch) bicubic with half-pixel centres, no antialias.
+    """(h, w, ch) float32 or uint8 -> (S, S, ch) float32 bicubic with half-pixel
+    centres, no antialias. (TensorFlow's kernel reads uint8 itself: no cast pass.)
 
     ``kernel="torch"`` is ``torch.nn.functional.interpolate(mode="bicubic",
     align_corners=False)`` exactly (Keys a = -0.75, clamped borders; separable 4-tap
@@ -276,6 +277,7 @@ def resize_bicubic(img, size: int, kernel: str = "tf"):
         return t.raw_ops.ResizeBicubic(
             images=img[None], size=[size, size], align_corners=False, half_pixel_centers=True
         )[0]
+    img = t.cast(img, t.float32)
     ix, wx = _cubic_taps(t.shape(img)[1], size)
     x = t.reduce_sum(t.gather(img, ix, axis=1) * wx[None, :, :, None], axis=2)
     iy, wy = _cubic_taps(t.shape(img)[0], size)
@@ -375,7 +377,7 @@ def prepare_rgb(s, ok, p: ViewParams, cfg: AugmentConfig, train: bool):
         img = img[top : top + ch, left : left + cw]
 
         def resize():
-            x = resize_bicubic(t.cast(img, t.float32), size, cfg.bicubic)
+            x = resize_bicubic(img, size, cfg.bicubic)  # uint8 in, float32 out
             return t.cast(t.clip_by_value(x, 0.0, 255.0) + 0.5, t.uint8)
 
         same = (ch == size) & (cw == size)
