@@ -148,6 +148,7 @@ def op_costs(seconds: float = 2.0) -> dict:
     crop = f32[:, :212, :212]
     cfg = A.AugmentConfig()
     u = t.random.uniform([10, 4])
+    valid = t.ones([10], t.bool)
 
     def per_frame(fn):
         return lambda x: t.stack([fn(x[i]) for i in range(10)])
@@ -168,10 +169,21 @@ def op_costs(seconds: float = 2.0) -> dict:
         "rotate_xla": (lambda x: A.rotate(x, 3.0), f32, True),
         "color_jitter_xla": (lambda x: A.color_jitter(x, u, cfg), f32, True),
         "color_jitter_no_xla": (lambda x: A.color_jitter(x, u, cfg), f32, False),
+        # What the pipeline runs per view: uint8 in, uint8 out, own compiled calls.
+        "finish_external_rotate_jitter": (
+            lambda x: A._view_finisher(cfg, True, True)(x, valid, 3.0, u),
+            t.constant(imgs),
+            None,
+        ),
+        "finish_wrist_jitter": (
+            lambda x: A._view_finisher(cfg, True, False)(x, valid, 3.0, u),
+            t.constant(imgs),
+            None,
+        ),
     }
     out = {}
     for name, (fn, arg, xla) in ops.items():
-        g = t.function(fn, jit_compile=xla, autograph=False)
+        g = fn if xla is None else t.function(fn, jit_compile=xla, autograph=False)
         g(arg)
         n, c0, w0 = 0, time.process_time(), time.perf_counter()
         while time.perf_counter() - w0 < seconds:
