@@ -10,7 +10,8 @@ sim-layout datasets with depth (MimicGen and RoboCasa365 groups), sampled 0.72 /
 0.10. Frames are synthetic scenes (``gam_jax.data.fixtures.images``), not recordings.
 
 A canonical frame is one 224x224 output image: a sample has (H + 1) x 2 of them.
-"Per core" is reported two ways: wall-clock rate / ``os.cpu_count()``, and frames per
+"Per core" is reported two ways: wall-clock rate / the cores this process may use
+(``os.sched_getaffinity``: ``taskset -c 0`` gives the one-core rate directly), and frames per
 CPU-second of this process (less sensitive to other jobs sharing the cores). Stages:
 
 * ``encoded``: read, standardise, normalise, window, mix, shuffle (frames still JPEG);
@@ -218,7 +219,9 @@ def main(args: Args) -> dict:
             raise SystemExit("--datasets is required with --data-dir")
     else:
         data_dir, names = synthetic(work), tuple(SYNTH)
-    cores = os.cpu_count() or 1
+    cores = (
+        len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    )
     base = DataConfig(
         mixture=MixtureConfig(datasets=names),
         data_dir=str(data_dir),
