@@ -226,7 +226,6 @@ def bench_mujoco(args: Args, save) -> list[dict]:
     from gam_jax.sim import scene
     from gam_jax.sim.env import EnvConfig
 
-    os.environ.setdefault("MUJOCO_GL", "egl")
     cfg = EnvConfig(scene=scene.SceneConfig(robot=args.robot))
     sc = scene.build(cfg.scene)
     m = sc.model
@@ -296,6 +295,9 @@ def main(args: Args) -> int:
 
 
 if __name__ == "__main__":
+    # MuJoCo picks its OpenGL backend when it is first imported: headless EGL unless the
+    # caller chose another (GLFW needs a display).
+    os.environ.setdefault("MUJOCO_GL", "egl")
     from gam_jax.sim import cli
 
     cli.run(main, Args)
