@@ -6,8 +6,11 @@
 #   .whl2/warp.so.xz.part01     the rest (carried by a second call while the machine is warm)
 #   .whl2/robosuite_panda.tar.xz robosuite's Panda + gripper MJCF and meshes (a stub package)
 # Usage: bash bench/device_sim.sh [sizes...]; writes JSON and logs under $OUT.
-# Two back-to-back `run` calls (the machine keeps ignored files for 30 s between calls):
-#   run(carry=[".whl1"], command="ls .whl1"); run(carry=[".whl2"], command="bash bench/device_sim.sh")
+# Two back-to-back `run` calls within the 30 s the machine stays warm. Carried paths do not
+# survive into the next call, so the first copies its chunk to /tmp, where this script
+# also looks:
+#   run(carry=[".whl1"], command="mkdir -p /tmp/whl1 && cp .whl1/* /tmp/whl1/")
+#   run(carry=[".whl2"], command="BENCH_ARGS=--no-physics bash bench/device_sim.sh 1024 256 64 16")
 # Rebuilding the chunks on the (Python 3.11) host, all wheels for cp312:
 #   pip download --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
 #     --platform manylinux_2_28_x86_64 --platform any -d .whl mujoco==4.0.1 mujoco-core==4.0.1 \
@@ -29,11 +32,12 @@ SITE=/tmp/gam_site
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 if [ ! -f "$SITE/warp/bin/warp.so" ]; then
   python3 - "$SITE" <<'PY' || exit 1
-import glob, lzma, shutil, sys, tarfile
+import glob, lzma, os, shutil, sys, tarfile
 site = sys.argv[1]
-with tarfile.open(".whl1/site312.tar.xz") as t:
+w1 = ".whl1" if os.path.isfile(".whl1/site312.tar.xz") else "/tmp/whl1"
+with tarfile.open(f"{w1}/site312.tar.xz") as t:
     t.extractall(site)
-parts = sorted(glob.glob(".whl1/warp.so.xz.part*")) + sorted(glob.glob(".whl2/warp.so.xz.part*"))
+parts = sorted(glob.glob(f"{w1}/warp.so.xz.part*")) + sorted(glob.glob(".whl2/warp.so.xz.part*"))
 print("warp.so parts:", parts)
 with open("/tmp/warp.so.xz", "wb") as out:
     for p in parts:
