@@ -295,9 +295,6 @@ def main(args: Args) -> int:
 
 
 if __name__ == "__main__":
-    # MuJoCo picks its OpenGL backend when it is first imported: headless EGL unless the
-    # caller chose another (GLFW needs a display).
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    from gam_jax.sim import cli
+    from gam_jax.sim import cli  # gam_jax.sim defaults MUJOCO_GL to egl before mujoco loads
 
     cli.run(main, Args)

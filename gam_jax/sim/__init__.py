@@ -16,3 +16,9 @@ and the demonstration writer (:mod:`.demos`). Example::
 
 Submodules are imported on use: ``gam_jax.sim.tasks`` and friends do not load MJX.
 """
+
+import os
+
+# MuJoCo picks its OpenGL backend at first import (MuJoCo C rendering in the benchmarks and
+# video tools): headless EGL unless the caller chose one. Same default as the converters.
+os.environ.setdefault("MUJOCO_GL", "egl")
