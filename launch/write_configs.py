@@ -4,13 +4,13 @@
     python launch/write_configs.py --check    # exit 1 if a file differs from the code
 
 The files are generated from the dataclass presets, which stay the source of truth; a
-test runs ``--check``. Load one with ``gam_jax.utils.config.load_json(cls, path)``.
+test runs ``--check``. The text is ``gam_jax.utils.config.to_json`` (what ``save_json``
+writes with every checkpoint); load one with ``load_json(cls, path)``.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -35,21 +35,17 @@ def presets() -> dict[str, object]:
     return out
 
 
-def render(cfg) -> str:
-    from gam_jax.utils.config import to_dict
-
-    return json.dumps(to_dict(cfg), indent=2, sort_keys=True) + "\n"
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true", help="compare instead of writing")
     ap.add_argument("--out", default=str(ROOT / "configs"))
     args = ap.parse_args(argv)
+    from gam_jax.utils.config import to_json
+
     stale = []
     for rel, cfg in presets().items():
         path = Path(args.out) / rel
-        text = render(cfg)
+        text = to_json(cfg)
         if args.check:
             if not path.exists() or path.read_text() != text:
                 stale.append(rel)

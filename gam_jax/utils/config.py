@@ -65,11 +65,16 @@ def from_dict(cls: type[T], data: dict[str, Any], *, _where: str | None = None) 
     return cls(**kwargs)
 
 
+def to_json(cfg: Any) -> str:
+    """The JSON text :func:`save_json` writes: sorted keys, two-space indent."""
+    return json.dumps(to_dict(cfg), indent=2, sort_keys=True) + "\n"
+
+
 def save_json(cfg: Any, path: str | Path) -> None:
-    """Writes ``to_dict(cfg)`` to ``path`` (atomically: write then rename)."""
+    """Writes ``to_json(cfg)`` to ``path`` (atomically: write then rename)."""
     path = Path(path)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(to_dict(cfg), indent=2, sort_keys=True) + "\n")
+    tmp.write_text(to_json(cfg))
     tmp.replace(path)
 
 
