@@ -32,17 +32,18 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from gam_jax.models import t5 as t5_lib
 from gam_jax.models.gam import GAMConfig
 from gam_jax.policy.normalization import NormStats
 from gam_jax.policy.policy import LanguageEncoder, Policy, PolicyConfig
 from gam_jax.utils.config import from_dict, to_dict
+from gam_jax.weights import t5 as t5_weights
 
 FORMAT = "gam_jax.policy/1"
 SPEC_FILE = "policy.json"
 PARAMS_FILE = "params.safetensors"
 BUNDLED_T5 = "t5"
 TOKENIZERS = ("hf", "bytes")
-DEFAULT_T5 = "google-t5/t5-base"  # the paper's (and the reference's) instruction encoder
 REFERENCE_SUFFIXES = (".pt", ".pth", ".ckpt", ".bin")
 
 
@@ -53,7 +54,7 @@ def save_policy(
     action_stats: NormStats,
     proprio_stats: NormStats | None = None,
     *,
-    t5: str | Path | None = DEFAULT_T5,
+    t5: str | Path | None = t5_weights.PAPER_HUB_ID,
     tokenizer: str = "hf",
     bundle_t5: bool = False,
     overwrite: bool = False,
@@ -115,9 +116,6 @@ def text_encoder_from(
     ``tokenizer="hf"`` requires the HF tokenizer files beside the weights (the byte
     fallback would give a t5-base model ids it was never trained on).
     """
-    from gam_jax.models import t5 as t5_lib
-    from gam_jax.weights import t5 as t5_weights
-
     if tokenizer not in TOKENIZERS:
         raise ValueError(f"tokenizer must be one of {TOKENIZERS}, got {tokenizer!r}")
     config, params = t5_weights.load(t5, max_length=language_len)
@@ -203,7 +201,7 @@ def load_policy(
         config, params = ckpt.config, ckpt.params
         action_stats, proprio_stats = ckpt.action_stats, ckpt.proprio_stats
         pred = ckpt.raw_config.get("predictor") or {}
-        t5_entry, tok_entry, base = pred.get("t5_model", DEFAULT_T5), "hf", None
+        t5_entry, tok_entry, base = pred.get("t5_model", t5_weights.PAPER_HUB_ID), "hf", None
     else:
         raise ValueError(
             f"{source}: not a policy directory or a reference checkpoint "

@@ -45,6 +45,7 @@ from gam_jax.models.gam.config import (
 )
 from gam_jax.policy.normalization import NormStats
 from gam_jax.weights import da3 as da3_weights
+from gam_jax.weights import t5 as t5_weights
 from gam_jax.weights.io import _load_pickle, strip_prefixes, to_numpy
 
 _log = logging.getLogger(__name__)
@@ -408,7 +409,7 @@ def config_to_reference(config: GAMConfig) -> dict[str, Any]:
             "language_dim": p.language_dim,
             "language_len": p.language_len,
             "language_encoder_type": "t5",
-            "t5_model": "google-t5/t5-base",
+            "t5_model": t5_weights.PAPER_HUB_ID,
             "condition_mode": "concat" if p.language_mode == "prefix" else "cross_attn",
             "num_register_tokens": 0,
             "deep_temporal_causal_mask": config.deep_causal_mask,

@@ -25,6 +25,7 @@ from gam_jax.weights import io
 
 _log = logging.getLogger(__name__)
 
+PAPER_HUB_ID = "google-t5/t5-base"  # GAM's (and the reference's) instruction encoder
 _TOKENIZER_FILES = ("tokenizer.json", "spiece.model", "tokenizer_config.json")
 
 
