@@ -210,27 +210,26 @@ def rotation_affine(size: int, angle_deg):
     )
 
 
-def rotate(x, angle_deg):
-    """(n, S, S, ch) float32 rotated about the centre, bilinear, zeros outside.
+def rotation_taps(size: int, angle_deg, xp=None):
+    """The four bilinear taps of rotating an (S, S) frame ``angle_deg`` (scalar)
+    counter-clockwise about the centre: [(row, col, weight)], each (S, S).
 
-    Gathers the four neighbours of each output pixel's source point; a neighbour
-    outside the frame contributes zero (torchvision ``rotate`` with ``fill=0``).
+    Rows and columns are the clamped source neighbours of every output pixel; the
+    weight is zero where a neighbour lies outside the frame (torchvision ``rotate``
+    with ``fill=0``). ``xp`` as in :func:`color_jitter`.
     """
-    t = tf()
-    n, size, ch = t.shape(x)[0], x.shape[1], x.shape[-1]
-    th = t.cast(angle_deg, t.float32) * (math.pi / 180.0)
-    a, b = t.cos(th), t.sin(th)
+    xp = xp or TF_NP
+    th = xp.astype(angle_deg, xp.float32) * (math.pi / 180.0)
+    a, b = xp.cos(th), xp.sin(th)
     c = (size - 1) * 0.5
-    ii, jj = t.meshgrid(
-        t.range(size, dtype=t.float32), t.range(size, dtype=t.float32), indexing="ij"
-    )
+    r = xp.arange(size, dtype=xp.float32)
+    ii, jj = xp.meshgrid(r, r, indexing="ij")
     u = a * (jj - c) - b * (ii - c) + c  # output -> source column
     v = b * (jj - c) + a * (ii - c) + c  # output -> source row
-    u0, v0 = t.floor(u), t.floor(v)
+    u0, v0 = xp.floor(u), xp.floor(v)
     fu, fv = u - u0, v - v0
-    u0, v0 = t.cast(u0, t.int32), t.cast(v0, t.int32)
-    flat = t.reshape(x, [n, size * size, ch])
-    out = t.zeros([n, size * size, ch], x.dtype)
+    u0, v0 = xp.astype(u0, xp.int32), xp.astype(v0, xp.int32)
+    taps = []
     for dv, du, w in (
         (0, 0, (1 - fu) * (1 - fv)),
         (0, 1, fu * (1 - fv)),
@@ -239,9 +238,24 @@ def rotate(x, angle_deg):
     ):
         uu, vv = u0 + du, v0 + dv
         inside = (uu >= 0) & (uu < size) & (vv >= 0) & (vv < size)
-        idx = t.clip_by_value(vv, 0, size - 1) * size + t.clip_by_value(uu, 0, size - 1)
-        g = t.gather(flat, t.reshape(idx, [-1]), axis=1)
-        out += g * t.reshape(w * t.cast(inside, x.dtype), [1, -1, 1])
+        row, col = xp.clip(vv, 0, size - 1), xp.clip(uu, 0, size - 1)
+        taps.append((row, col, w * xp.astype(inside, xp.float32)))
+    return taps
+
+
+def rotate(x, angle_deg):
+    """(n, S, S, ch) float32 rotated about the centre, bilinear, zeros outside.
+
+    Gathers the four neighbours of each output pixel's source point
+    (:func:`rotation_taps`) from the frames flattened to (n, S * S, ch).
+    """
+    t = tf()
+    n, size, ch = t.shape(x)[0], x.shape[1], x.shape[-1]
+    flat = t.reshape(x, [n, size * size, ch])
+    out = t.zeros([n, size * size, ch], x.dtype)
+    for row, col, w in rotation_taps(size, angle_deg):
+        g = t.gather(flat, t.reshape(row * size + col, [-1]), axis=1)
+        out += g * t.reshape(w, [1, -1, 1])
     return t.reshape(out, [n, size, size, ch])
 
 
@@ -285,72 +299,112 @@ def resize_bicubic(img, size: int, kernel: str = "tf"):
 
 
 # --- colour ------------------------------------------------------------------------------
+#
+# The colour math (and the rotation taps above) is written once over an array namespace
+# ``xp``: :data:`TF_NP` (TensorFlow, the host pipeline; the default) or
+# :data:`gam_jax.data.jit_augment.JNP` (jax.numpy, inside the trainer's jit).
+
+
+class _TFNumpy:
+    """TensorFlow ops under the few jax.numpy names the shared math uses."""
+
+    def __getattr__(self, name):
+        return getattr(tf(), name)
+
+    @staticmethod
+    def clip(x, lo, hi):
+        return tf().clip_by_value(x, lo, hi)
+
+    @staticmethod
+    def astype(x, dtype):
+        return tf().cast(x, dtype)
+
+    @staticmethod
+    def arange(n, dtype):
+        return tf().range(n, dtype=dtype)
+
+    @staticmethod
+    def mean_grey(x):
+        """(F, S, S, 3) -> (F, 1, 1, 1) mean grey level, as one matrix-vector product."""
+        t = tf()
+        size = x.shape[-2]
+        w = t.tile(t.constant(GREY, x.dtype), [size * size]) / float(size * size)
+        return t.linalg.matvec(t.reshape(x, [-1, size * size * 3]), w)[:, None, None, None]
+
+
+TF_NP = _TFNumpy()
 
 
 def _grey(x):
     return x[..., 0:1] * GREY[0] + x[..., 1:2] * GREY[1] + x[..., 2:3] * GREY[2]
 
 
-def _hue_shift(x, delta):
+def _hue_shift(x, delta, xp):
     """torchvision ``adjust_hue`` (RGB -> HSV, h += delta mod 1, -> RGB), x in [0, 1].
 
     Written with the max/min/chroma form of the conversion and explicit wrap-arounds
     instead of ``floormod``, which XLA's CPU backend runs about 6x slower.
     """
-    t = tf()
     r, g, b = x[..., 0], x[..., 1], x[..., 2]
-    mx = t.maximum(t.maximum(r, g), b)
-    c = mx - t.minimum(t.minimum(r, g), b)
-    inv = t.where(c > 0, 1.0 / t.where(c > 0, c, 1.0), 0.0)
-    h = t.where(mx == r, (g - b) * inv, t.where(mx == g, 2.0 + (b - r) * inv, 4.0 + (r - g) * inv))
+    mx = xp.maximum(xp.maximum(r, g), b)
+    c = mx - xp.minimum(xp.minimum(r, g), b)
+    inv = xp.where(c > 0, 1.0 / xp.where(c > 0, c, 1.0), 0.0)
+    h = xp.where(
+        mx == r, (g - b) * inv, xp.where(mx == g, 2.0 + (b - r) * inv, 4.0 + (r - g) * inv)
+    )
     h = h + 6.0 * delta  # six hue sectors; |delta| <= 0.5 keeps h in (-4, 9)
-    h = t.where(h < 0, h + 6.0, t.where(h >= 6.0, h - 6.0, h))
+    h = xp.where(h < 0, h + 6.0, xp.where(h >= 6.0, h - 6.0, h))
     out = []
     for n in (5.0, 3.0, 1.0):  # R, G, B
         k = n + h
-        k = t.where(k >= 6.0, k - 6.0, k)
-        out.append(mx - c * t.clip_by_value(t.minimum(k, 4.0 - k), 0.0, 1.0))
-    return t.stack(out, axis=-1)
+        k = xp.where(k >= 6.0, k - 6.0, k)
+        out.append(mx - c * xp.clip(xp.minimum(k, 4.0 - k), 0.0, 1.0))
+    return xp.stack(out, axis=-1)
 
 
-def _mean_grey(x):
-    """(F, S, S, 3) -> (F, 1, 1, 1) mean grey level, as one matrix-vector product."""
-    t = tf()
-    size = x.shape[-2]
-    w = t.tile(t.constant(GREY, x.dtype), [size * size]) / float(size * size)
-    return t.linalg.matvec(t.reshape(x, [-1, size * size * 3]), w)[:, None, None, None]
+def color_jitter(x, u, cfg: AugmentConfig, xp=None):
+    """(F, S, S, 3) float32 in [0, 1], u: (F, 4) uniforms -> jittered frames.
 
-
-def color_jitter(x, u, cfg: AugmentConfig):
-    """(F, S, S, 3) float32 in [0, 1], u: (F, 4) uniforms -> jittered frames."""
-    t = tf()
+    ``xp`` is the array namespace the ops come from: TensorFlow (:data:`TF_NP`, the
+    default) or jax.numpy (:data:`gam_jax.data.jit_augment.JNP`).
+    """
+    xp = xp or TF_NP
 
     def f(k):  # a per-frame factor broadcast over (S, S, 1)
         return u[..., k][..., None, None, None]
 
     if cfg.brightness > 0:
         lo, hi = max(0.0, 1.0 - cfg.brightness), 1.0 + cfg.brightness
-        x = t.clip_by_value(x * (lo + (hi - lo) * f(0)), 0.0, 1.0)
+        x = xp.clip(x * (lo + (hi - lo) * f(0)), 0.0, 1.0)
     if cfg.contrast != (1.0, 1.0):
         c = cfg.contrast[0] + (cfg.contrast[1] - cfg.contrast[0]) * f(1)
-        x = t.clip_by_value(c * x + (1 - c) * _mean_grey(x), 0.0, 1.0)
+        x = xp.clip(c * x + (1 - c) * xp.mean_grey(x), 0.0, 1.0)
     if cfg.saturation != (1.0, 1.0):
         s = cfg.saturation[0] + (cfg.saturation[1] - cfg.saturation[0]) * f(2)
-        x = t.clip_by_value(s * x + (1 - s) * _grey(x), 0.0, 1.0)
+        x = xp.clip(s * x + (1 - s) * _grey(x), 0.0, 1.0)
     if cfg.hue > 0:
-        x = _hue_shift(x, ((2 * u[..., 3] - 1) * cfg.hue)[..., None, None])
+        x = _hue_shift(x, ((2 * u[..., 3] - 1) * cfg.hue)[..., None, None], xp)
     return x
 
 
-def to_uint8(x):
+def to_uint8(x, xp=None):
     """[0, 1] float -> uint8, rounded half up.
 
     Through int32: XLA's CPU backend converts float32 -> int32 with vector instructions
     but float32 -> uint8 one element at a time (about 2x the cost of the whole cast).
     The value is in [0.5, 255.5] after the clip, so both paths truncate to the same byte.
     """
-    t = tf()
-    return t.cast(t.cast(t.clip_by_value(x, 0.0, 1.0) * 255.0 + 0.5, t.int32), t.uint8)
+    xp = xp or TF_NP
+    return xp.astype(xp.astype(xp.clip(x, 0.0, 1.0) * 255.0 + 0.5, xp.int32), xp.uint8)
+
+
+def depth_from_stack(x, xp=None):
+    """(..., 2) resampled [depth * valid, valid] -> depth (...) metres, mask (...):
+    valid where the resampled weight is above 0.5, depth re-divided by it."""
+    xp = xp or TF_NP
+    w = x[..., 1]
+    mask = w > 0.5
+    return xp.where(mask, x[..., 0] / xp.maximum(w, 1e-6), 0.0), mask
 
 
 # --- stage 1: any-size frames -> (S, S) ---------------------------------------------------
@@ -527,10 +581,7 @@ def _depth_finisher(cfg: AugmentConfig):
 
     def finish(x, angle):
         """x (F, S, S, 2) [depth * valid, valid] -> depth (F, S, S), mask (F, S, S)."""
-        x = rotate(x, angle)
-        w = x[..., 1]
-        mask = w > 0.5
-        return t.where(mask, x[..., 0] / t.maximum(w, 1e-6), 0.0), mask
+        return depth_from_stack(rotate(x, angle))
 
     return t.function(finish, jit_compile=cfg.xla, autograph=False)
 
@@ -561,9 +612,7 @@ def finish_depth(stack, angle, cfg: AugmentConfig, train: bool, rotate_views):
         if train and rot:
             d, m = _depth_finisher(cfg)(x, angle)
         else:
-            w = x[..., 1]
-            m = w > 0.5
-            d = t.where(m, x[..., 0] / t.maximum(w, 1e-6), 0.0)
+            d, m = depth_from_stack(x)
         depth.append(d)
         mask.append(m)
     return t.stack(depth, axis=1), t.stack(mask, axis=1)
