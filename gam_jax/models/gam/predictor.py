@@ -234,21 +234,15 @@ class Predictor(nn.Module):
         s = tokens.shape[1]
         x, keep = self.embed_steps(tokens, proprio, prev_actions, step_valid, view_valid)
         first_step = jnp.asarray(first_step, jnp.int32)
-        positions = jnp.concatenate(
-            [
-                rope.step_positions(
-                    g.views, g.grid, 1 + g.predictor.num_register_tokens, first_step + i
-                )
-                for i in range(s)
-            ]
-        )
+        positions = rope.sequence_positions(
+            s, g.views, g.grid, 1 + g.predictor.num_register_tokens
+        )  # (S * tokens_per_step, 4), t = 0..S-1
         # Time positions count from the first valid step of each sample, so a window with
         # leading padding (the data's episode start) is placed like the policy's filling
         # window: its first real step at t = 0. Step ids (the mask) need no shift.
         lead = jnp.argmax(step_valid, axis=1).astype(jnp.int32)  # 0 if all valid
-        positions = (
-            positions[None] - jnp.stack([lead, *(jnp.zeros_like(lead),) * 3], axis=-1)[:, None, :]
-        )
+        shift = (first_step - lead)[:, None, None] * jnp.array([1, 0, 0, 0], jnp.int32)
+        positions = positions[None] + shift  # (B, S * tokens_per_step, 4): only t moves
         cos, sin = self._rope(positions)
         steps = first_step + jnp.asarray(np.repeat(np.arange(s), g.tokens_per_step), jnp.int32)
         prefix = _concat_kv([language.prefix, cache])
