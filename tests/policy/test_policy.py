@@ -10,6 +10,7 @@ import pytest
 from gam_jax.models import gam
 from gam_jax.policy import NormStats, ObservationError, Policy, PolicyConfig
 from gam_jax.policy import validate_observation as validate
+from tests.policy.tiny import ACTION_STATS, PROPRIO_STATS
 
 N, HIST, S, L, E = 2, 2, 28, 6, 16
 
@@ -32,14 +33,6 @@ def _language(texts):
     mask = np.ones((len(texts), L), bool)
     mask[:, 4:] = False
     return emb, mask
-
-
-ACTION_STATS = NormStats(
-    q01=np.array([-1.0, -2, -3, -0.5, -0.5, -0.5, 0]),
-    q99=np.array([1.0, 2, 3, 0.5, 0.5, 0.5, 1]),
-    mask=np.array([True] * 6 + [False]),
-)
-PROPRIO_STATS = NormStats(q01=-np.ones(7), q99=np.full(7, 3.0), mask=np.ones(7, bool))
 
 
 @pytest.fixture(
