@@ -250,10 +250,10 @@ def act(cfg: ControlConfig, p: Privileged, mem: ExpertMemory) -> tuple[jnp.ndarr
     # Goal yaw of the fingers.
     obj_i = jnp.clip(ph["yaw"] - YAW_OBJ, 0, N_OBJ - 1)
     obj_yaw = rotations.yaw_of(p.obj_mat[obj_i]) + jnp.asarray(_YAW_SHIFT)[obj_i]
-    yaw_obj = _wrap_period(obj_yaw, jnp.asarray(_YAW_PERIOD)[obj_i])
-    yaw_cab = _wrap_period(p.fix_yaw[3], jnp.pi)
+    yaw_obj = rotations.wrap_angle(obj_yaw, jnp.asarray(_YAW_PERIOD)[obj_i])
+    yaw_cab = rotations.wrap_angle(p.fix_yaw[3], jnp.pi)
     push_dir = p.fix_pos[pfix, :2] - p.obj_pos[pobj, :2]
-    yaw_push = _wrap_period(jnp.arctan2(push_dir[0], -push_dir[1]), jnp.pi)
+    yaw_push = rotations.wrap_angle(jnp.arctan2(push_dir[0], -push_dir[1]), jnp.pi)
     yaw = jnp.select(
         [
             ph["yaw"] == YAW_KEEP,
@@ -294,7 +294,3 @@ def act(cfg: ControlConfig, p: Privileged, mem: ExpertMemory) -> tuple[jnp.ndarr
         yaw=yaw,
     )
     return action, new
-
-
-def _wrap_period(a: jnp.ndarray, period: jnp.ndarray) -> jnp.ndarray:
-    return (a + period / 2) % period - period / 2

@@ -142,6 +142,6 @@ def rot_z(yaw: jnp.ndarray) -> jnp.ndarray:
     )
 
 
-def wrap_angle(a: jnp.ndarray, period: float = 2 * jnp.pi) -> jnp.ndarray:
+def wrap_angle(a: jnp.ndarray, period: float | jnp.ndarray = 2 * jnp.pi) -> jnp.ndarray:
     """Wraps ``a`` into [-period/2, period/2)."""
     return (a + period / 2) % period - period / 2
