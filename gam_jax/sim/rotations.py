@@ -26,17 +26,7 @@ def axis_angle_to_mat(v: jnp.ndarray) -> jnp.ndarray:
     """(..., 3) rotation vectors (axis * angle, radians) -> (..., 3, 3), by Rodrigues."""
     theta = jnp.linalg.norm(v, axis=-1)[..., None, None]
     safe = jnp.maximum(theta, _EPS)
-    k = v / safe[..., 0]
-    kx, ky, kz = k[..., 0], k[..., 1], k[..., 2]
-    zero = jnp.zeros_like(kx)
-    K = jnp.stack(
-        [
-            jnp.stack([zero, -kz, ky], -1),
-            jnp.stack([kz, zero, -kx], -1),
-            jnp.stack([-ky, kx, zero], -1),
-        ],
-        -2,
-    )
+    K = _skew(v / safe[..., 0])
     eye = jnp.eye(3, dtype=v.dtype)
     rot = eye + jnp.sin(safe) * K + (1 - jnp.cos(safe)) * (K @ K)
     return jnp.where(theta < 1e-7, eye + _skew(v), rot)
