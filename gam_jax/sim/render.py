@@ -18,6 +18,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from gam_jax.data.converters.depth_render import intrinsics_from_fovy
 from gam_jax.sim import scene
 from gam_jax.sim.perturb import Visual
 
@@ -27,17 +28,12 @@ _MJ_TO_CV = np.diag([1.0, -1.0, -1.0]).astype(np.float32)
 
 def intrinsics(fovy_deg: np.ndarray, size: int) -> np.ndarray:
     """(V, 3, 3) pinhole intrinsics of square ``size`` images for vertical fields of view
-    ``fovy_deg`` (V,): ``f = (S / 2) / tan(fovy / 2)``, principal point ``S / 2`` with pixel
-    ``(i, j)`` centred at ``(j + 0.5, i + 0.5)`` (Warp casts its rays through pixel
-    centres). The convention of the converters' depth renderer and the reference GAM, so all
-    simulator data share it."""
-    f = (size / 2) / np.tan(np.deg2rad(np.asarray(fovy_deg, np.float64)) / 2)
-    K = np.zeros((len(f), 3, 3), np.float32)
-    K[:, 0, 0] = f
-    K[:, 1, 1] = f
-    K[:, 0, 2] = K[:, 1, 2] = size / 2
-    K[:, 2, 2] = 1
-    return K
+    ``fovy_deg`` (V,), from the converters' depth renderer
+    (:func:`~gam_jax.data.converters.depth_render.intrinsics_from_fovy`) so all simulator
+    data share one convention: ``f = (S / 2) / tan(fovy / 2)``, principal point ``S / 2``
+    with pixel ``(i, j)`` centred at ``(j + 0.5, i + 0.5)`` (Warp casts its rays through
+    pixel centres)."""
+    return np.stack([intrinsics_from_fovy(float(f), size) for f in np.asarray(fovy_deg)])
 
 
 def extrinsics(cam_pos: jnp.ndarray, cam_mat: jnp.ndarray) -> jnp.ndarray:
