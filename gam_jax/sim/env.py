@@ -239,8 +239,8 @@ class BatchedEnv:
             return jax.vmap(lambda d: mjx.step(self.mx, d))(d), None
 
         d, _ = jax.lax.scan(substep, d, jnp.arange(cfg.substeps, dtype=jnp.float32))
-        d = jax.vmap(lambda d: mjx.kinematics(self.mx, d))(d)
 
+        # The check reads only qpos/qvel, so one kinematics pass after parking serves all.
         bad = ~(jnp.all(jnp.isfinite(d.qpos), -1) & jnp.all(jnp.isfinite(d.qvel), -1))
         bad = bad | (jnp.max(jnp.abs(jnp.nan_to_num(d.qvel, nan=1e9)), -1) > MAX_QVEL)
         d = d.replace(
