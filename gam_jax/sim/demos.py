@@ -84,8 +84,8 @@ def rollouts(
             obs["action"] = np.asarray(acts)
             done, success = np.asarray(s.done), np.asarray(s.success)
             for j in list(bufs):
-                for k, v in obs.items():
-                    bufs[j].setdefault(k, []).append(v[:, j])
+                for k, v in obs.items():  # a copy: a view would keep the whole batch alive
+                    bufs[j].setdefault(k, []).append(v[:, j].copy())
                 if not done[j]:
                     continue
                 b = bufs.pop(j)
