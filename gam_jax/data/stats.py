@@ -152,11 +152,12 @@ def stats_hash(opened) -> str:
         for f in dataclasses.fields(entry)
         if f.name not in ("standardize", "notes", "verified", "weight")
     }
-    # The code between the raw tensors and the statistics (not all of rlds.py: editing
-    # its reader would force a full re-read of every dataset for nothing).
+    # The code between the raw tensors and the statistics. All of rlds.py, not just the two
+    # entry points: their helpers (key lookup, nested-path writes) shape the tensors too,
+    # and a stale cache would silently mis-normalise training, while a miss only costs one
+    # read of the actions (no images).
     code = [inspect.getsource(inspect.getmodule(entry.standardize))]
-    code += [inspect.getsource(m) for m in (canonical, gripper, rotations)]
-    code += [inspect.getsource(f) for f in (rlds.standardize_episode, rlds._decode_required)]
+    code += [inspect.getsource(m) for m in (canonical, gripper, rotations, rlds)]
     h = hashlib.sha256()
     for part in (
         str(STATS_VERSION),
