@@ -283,7 +283,6 @@ def main(args: Args) -> dict:
         cores,
     )
 
-    ckpt = {}
     print("iterator checkpoint size ...", flush=True)
     det = dataclasses.replace(
         base, deterministic=True, shuffle_buffer=min(args.shuffle_buffer, 500)
@@ -301,7 +300,6 @@ def main(args: Args) -> dict:
     }
     shutil.rmtree(path, ignore_errors=True)
 
-    import jax as _jax
     import tensorflow as tf
     import tensorflow_datasets as tfds
 
@@ -313,7 +311,7 @@ def main(args: Args) -> dict:
             "python": platform.python_version(),
             "tensorflow": tf.__version__,
             "tensorflow_datasets": tfds.__version__,
-            "jax": _jax.__version__,
+            "jax": jax.__version__,
             "numpy": np.__version__,
         },
         "cpu_count": cores,
