@@ -47,7 +47,7 @@ def rollouts(
       skip: optional predicate on an episode id; batches whose episodes all pass it are
         not simulated (resume).
     """
-    if not env.renderer or "depth" not in _keys(env):
+    if env.renderer is None or not env.config.depth:
         raise ValueError("make_demos needs a BatchedEnv with render=True and depth=True")
     ids = tasks.task_ids(task_names)
     plan = np.tile(ids, episodes_per_task)
@@ -108,12 +108,6 @@ def rollouts(
                 )
         if bufs:  # cannot happen: every world is done by its task's step limit
             raise RuntimeError(f"{[eids[j] for j in bufs]} did not finish in {limit} steps")
-
-
-def _keys(env: BatchedEnv) -> set[str]:
-    return {"images", "intrinsics", "extrinsics", "proprio"} | (
-        {"depth"} if env.config.depth else set()
-    )
 
 
 def _episode_steps(cat: dict[str, np.ndarray], T: int, control) -> dict[str, np.ndarray]:
