@@ -207,8 +207,7 @@ class BatchedEnv:
         still: no motion, and the gripper keeps its last command."""
         cfg = self.config.control
         sc, ix = self.scene, self.ix
-        hold = jnp.zeros_like(action).at[:, 6].set(jnp.where(s.closed, 1.0, -1.0))
-        action = jnp.where(s.done[:, None], hold, jnp.nan_to_num(action))
+        action = _hold_if_done(s, jnp.nan_to_num(action))
         d = s.data
 
         def command(d, a, q_cmd):
@@ -307,8 +306,7 @@ class BatchedEnv:
             obs = self._observe(s) if record else None
             priv = self._privileged(s)
             a, mem = jax.vmap(lambda p, m: experts.act(cfg, p, m))(priv, mem)
-            hold = jnp.zeros_like(a).at[:, 6].set(jnp.where(s.closed, 1.0, -1.0))
-            a = jnp.where(s.done[:, None], hold, a)  # what the step below executes
+            a = _hold_if_done(s, a)  # what the step below executes
             s = self._step(s, a)
             frame = self._video_frame(s) if record_video else None
             return (s, mem), (a, obs, frame)
@@ -361,6 +359,13 @@ class BatchedEnv:
             "constraints": int(np.max(np.asarray(impl.nefc))),
             "constraints_capacity": self.config.constraints_per_world,
         }
+
+
+def _hold_if_done(s: EnvState, action: jnp.ndarray) -> jnp.ndarray:
+    """(N, 7) ``action`` with done worlds' rows replaced by "hold still": no motion, the
+    gripper keeping its last command."""
+    hold = jnp.zeros_like(action).at[:, 6].set(jnp.where(s.closed, 1.0, -1.0))
+    return jnp.where(s.done[:, None], hold, action)
 
 
 def episode_keys(seed: int, episode_ids: np.ndarray) -> jax.Array:
