@@ -43,7 +43,7 @@ from gam_jax.models.gam.config import (
     LossConfig,
     PredictorConfig,
 )
-from gam_jax.policy.normalization import NormStats
+from gam_jax.normalization import NormStats
 from gam_jax.weights import da3 as da3_weights
 from gam_jax.weights import t5 as t5_weights
 from gam_jax.weights.io import _load_pickle, strip_prefixes, to_numpy

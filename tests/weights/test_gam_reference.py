@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from gam_jax.models import gam
-from gam_jax.policy import NormStats
+from gam_jax.normalization import NormStats
 from gam_jax.weights import gam_reference as gr
 from tests.reference.da3_torch import reference_state_dict
 
