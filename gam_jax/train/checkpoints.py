@@ -1,0 +1,161 @@
+"""orbax checkpoints of the training state, with the data iterator and the run metadata.
+
+One step directory ``WORKDIR/checkpoints/<step>/`` holds three items, committed together
+(orbax writes into a temporary directory and renames it when every item is finished):
+
+* ``state``: the :class:`~gam_jax.train.state.TrainState` (params, frozen params,
+  optimizer state, step, RNG), restored straight into the target shardings, so a run
+  continues on another mesh (8 devices -> 2) unchanged;
+* ``meta``: JSON with the full config, the normalisation statistics of every dataset,
+  the step and the data-resume information;
+* ``data``: the exact tf.data iterator of every process (``DataConfig.resume='exact'``);
+  in ``reseed`` mode nothing (the pipeline is rebuilt from (seed, step, process)).
+
+:meth:`Checkpoints.restore_latest` walks the complete checkpoints newest first and skips
+one that fails to restore (truncated or corrupt files), with a warning naming it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from pathlib import Path
+from typing import Any
+
+import jax
+import orbax.checkpoint as ocp
+
+from gam_jax.train.config import CheckpointConfig
+
+log = logging.getLogger(__name__)
+
+
+class LoaderHandler(ocp.CheckpointHandler):
+    """Saves / restores a :class:`gam_jax.data.loader.Loader` (one directory per process)."""
+
+    def save(self, directory, args: LoaderSave):
+        args.loader.save(Path(directory) / f"process_{jax.process_index()}")
+
+    def restore(self, directory, args: LoaderRestore | None = None):
+        if args is not None:
+            args.loader.restore(Path(directory) / f"process_{jax.process_index()}")
+        return None
+
+    def metadata(self, directory):
+        return None
+
+    def finalize(self, directory):
+        pass
+
+    def close(self):
+        pass
+
+
+@ocp.args.register_with_handler(LoaderHandler, for_save=True)
+@dataclasses.dataclass
+class LoaderSave(ocp.args.CheckpointArgs):
+    loader: Any
+
+
+@ocp.args.register_with_handler(LoaderHandler, for_restore=True)
+@dataclasses.dataclass
+class LoaderRestore(ocp.args.CheckpointArgs):
+    loader: Any
+
+
+class Checkpoints:
+    """The checkpoints of one run directory."""
+
+    def __init__(self, workdir: str | Path, cfg: CheckpointConfig, *, with_data: bool):
+        self.directory = Path(workdir).expanduser().resolve() / "checkpoints"
+        self.cfg = cfg
+        self.with_data = with_data
+        options = ocp.CheckpointManagerOptions(
+            max_to_keep=cfg.keep,
+            keep_period=cfg.keep_period or None,
+            enable_async_checkpointing=cfg.async_save,
+            create=True,
+            cleanup_tmp_directories=True,
+        )
+        items = ("state", "meta", "data") if with_data else ("state", "meta")
+        self.manager = ocp.CheckpointManager(self.directory, options=options, item_names=items)
+
+    # ------------------------------------------------------------------------- save
+    def save(self, step: int, state, meta: dict, loader=None) -> None:
+        """Starts saving ``state`` (async if configured); errors of an earlier async save
+        are raised here."""
+        self.manager.check_for_errors()
+        items = {"state": ocp.args.StandardSave(state), "meta": ocp.args.JsonSave(meta)}
+        if self.with_data:
+            if loader is None:
+                raise ValueError("Checkpoints(with_data=True).save needs the loader")
+            items["data"] = LoaderSave(loader)
+        self.manager.save(step, args=ocp.args.Composite(**items), force=True)
+
+    def wait(self) -> None:
+        """Blocks until pending saves are committed; raises their errors."""
+        self.manager.wait_until_finished()
+        self.manager.check_for_errors()
+
+    def step_dir(self, step: int) -> Path:
+        return self.directory / str(step)
+
+    # ---------------------------------------------------------------------- restore
+    def steps(self) -> list[int]:
+        """Complete checkpoints, oldest first."""
+        self.manager.reload()
+        return sorted(self.manager.all_steps())
+
+    def read_meta(self, step: int) -> dict:
+        out = self.manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
+        return out["meta"]
+
+    def restore(self, step: int, abstract_state, loader=None):
+        """(state, meta) of checkpoint ``step``; arrays land in ``abstract_state``'s
+        shardings (ShapeDtypeStruct leaves with ``sharding``)."""
+        items = {
+            "state": ocp.args.StandardRestore(abstract_state),
+            "meta": ocp.args.JsonRestore(),
+        }
+        if self.with_data and loader is not None:
+            items["data"] = LoaderRestore(loader)
+        out = self.manager.restore(step, args=ocp.args.Composite(**items))
+        return out["state"], out["meta"]
+
+    def restore_latest(self, abstract_state, loader_factory=None):
+        """The newest checkpoint that restores, or None when there is none.
+
+        Args:
+          abstract_state: the target tree (ShapeDtypeStruct leaves with shardings).
+          loader_factory: ``meta -> loader`` building the data loader to restore into
+            (exact data resume), or None.
+
+        Returns:
+          (step, state, meta, loader) or None.
+        """
+        for step in reversed(self.steps()):
+            try:
+                loader = None
+                if loader_factory is not None:
+                    loader = loader_factory(self.read_meta(step))
+                state, meta = self.restore(step, abstract_state, loader)
+                return step, state, meta, loader
+            except Exception as e:  # truncated / corrupt files, a missing item
+                log.warning(
+                    "checkpoint %s does not restore (%s: %s); trying the one before",
+                    self.step_dir(step),
+                    type(e).__name__,
+                    str(e).splitlines()[0][:300] if str(e) else "",
+                )
+        return None
+
+    def close(self) -> None:
+        self.manager.wait_until_finished()
+        self.manager.close()
+
+
+def abstract(tree, shardings):
+    """ShapeDtypeStructs of ``tree`` carrying ``shardings`` (a restore target)."""
+    return jax.tree_util.tree_map(
+        lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), tree, shardings
+    )

@@ -1,0 +1,445 @@
+"""The trainer's config: one ``TrainConfig`` holding model, data, optimizer, mesh,
+checkpoint and logging settings, validated at construction and saved with every
+checkpoint.
+
+Geometry has one source, the model config: history H, chunk C and image side S are
+copied into the data window and augmentation when a ``TrainConfig`` is built (and handed
+to the evaluator); views and action / proprio dims must match the data's sample layout. On
+the command line a data geometry value that disagrees with the model is an error naming
+both fields (:func:`check_geometry_overrides`).
+
+Presets (:func:`get_config`): ``gam-giant-pretrain`` (the paper), ``gam-giant-posttrain``
+(the reference's post-training recipe) and ``demo`` (gam-small, minutes on a CPU).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+from gam_jax.data.augment import AugmentConfig
+from gam_jax.data.config import DataConfig, MixtureConfig
+from gam_jax.data.window import WindowConfig
+from gam_jax.models import gam
+from gam_jax.models.gam.config import GAMConfig
+
+REMAT = ("none", "dots_saveable", "full")
+# The data pipeline's fixed sample layout (gam_jax/batch.py): two views, 7-d action/proprio.
+DATA_VIEWS, DATA_ACTION_DIM, DATA_PROPRIO_DIM = 2, 7, 7
+
+
+def _bad(obj, field: str, why: str):
+    raise ValueError(f"{type(obj).__name__}.{field}: {why} (got {getattr(obj, field)!r})")
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimConfig:
+    """AdamW with three learning-rate groups and a schedule.
+
+    The learning rate of a group is ``lr * lr_mult_<group> * schedule(step)``. Groups:
+    ``backbone`` (DA3 blocks after the trainability boundary), ``predictor`` and
+    ``action_head``; frozen parameters get no optimizer state at all.
+    """
+
+    lr: float = 5.16e-5
+    """Base learning rate (the backbone's in the paper)."""
+    lr_mult_backbone: float = 1.0
+    """Multiplier of the trained DA3 blocks."""
+    lr_mult_predictor: float = 10.0
+    """Multiplier of the causal future predictor (paper: 5.16e-4 = 10x)."""
+    lr_mult_action_head: float = 10.0
+    """Multiplier of the action head (paper: 10x)."""
+    schedule: Literal["constant", "cosine"] = "constant"
+    """``constant`` (paper pretraining) or ``cosine`` decay after warm-up."""
+    warmup_steps: int = 0
+    """Linear warm-up from 0 over this many steps."""
+    final_lr_fraction: float = 0.01
+    """Cosine schedule: the learning rate at the last step as a fraction of the peak."""
+    weight_decay: float = 0.0
+    """Decoupled weight decay (AdamW)."""
+    b1: float = 0.9
+    """Adam beta 1."""
+    b2: float = 0.999
+    """Adam beta 2."""
+    eps: float = 1e-6
+    """Adam epsilon (paper: 1e-6)."""
+    clip_norm: float = 1.0
+    """Global gradient-norm clip; 0 disables it."""
+
+    def __post_init__(self):
+        for f in ("lr", "lr_mult_backbone", "lr_mult_predictor", "lr_mult_action_head"):
+            if not getattr(self, f) >= 0:
+                _bad(self, f, "must be >= 0")
+        if self.schedule not in ("constant", "cosine"):
+            _bad(self, "schedule", "must be 'constant' or 'cosine'")
+        if not isinstance(self.warmup_steps, int) or self.warmup_steps < 0:
+            _bad(self, "warmup_steps", "must be an int >= 0")
+        if not 0 <= self.final_lr_fraction <= 1:
+            _bad(self, "final_lr_fraction", "must be in [0, 1]")
+        for f in ("weight_decay", "clip_norm"):
+            if getattr(self, f) < 0:
+                _bad(self, f, "must be >= 0")
+        for f in ("b1", "b2"):
+            if not 0 <= getattr(self, f) < 1:
+                _bad(self, f, "must be in [0, 1)")
+        if self.eps <= 0:
+            _bad(self, "eps", "must be > 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class MeshConfig:
+    """The device mesh (axes ``data`` x ``fsdp``) and the parameter sharding rules."""
+
+    data: int = -1
+    """Data-parallel axis size; -1 fills the devices left after ``fsdp``."""
+    fsdp: int = 1
+    """FSDP axis size (params and optimizer state sharded over it); -1 fills."""
+    rules: tuple[str, ...] = ()
+    """Extra sharding rules ``"REGEX=SPEC"`` tried in order before the default, over
+    ``/``-joined parameter paths; SPEC is ``fsdp`` (largest divisible dimension),
+    ``replicate`` or a comma list per dimension like ``None,fsdp``."""
+    min_shard_mb: float = 4.0
+    """Arrays smaller than this are replicated by the default ``fsdp`` rule."""
+
+    def __post_init__(self):
+        for f in ("data", "fsdp"):
+            v = getattr(self, f)
+            if not isinstance(v, int) or (v < 1 and v != -1):
+                _bad(self, f, "must be a positive int or -1 (fill)")
+        if self.data == -1 and self.fsdp == -1:
+            _bad(self, "fsdp", "only one of data and fsdp may be -1")
+        for i, r in enumerate(self.rules):
+            if "=" not in r:
+                raise ValueError(f"MeshConfig.rules[{i}]: expected 'REGEX=SPEC', got {r!r}")
+        if self.min_shard_mb < 0:
+            _bad(self, "min_shard_mb", "must be >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class CheckpointConfig:
+    """orbax checkpoints of the whole training state."""
+
+    every: int = 1000
+    """Save every this many steps (and at the end, and on SIGTERM / SIGINT)."""
+    keep: int = 3
+    """Keep the newest this many checkpoints ..."""
+    keep_period: int = 0
+    """... plus every checkpoint whose step is a multiple of this (0: none)."""
+    async_save: bool = True
+    """Write in a background thread while training goes on."""
+    policy: bool = True
+    """Write a params-only policy directory (``policy_STEP``) beside every checkpoint."""
+    resume: bool = True
+    """Continue from the newest complete checkpoint in the work directory."""
+
+    def __post_init__(self):
+        for f in ("every", "keep"):
+            if not isinstance(getattr(self, f), int) or getattr(self, f) < 1:
+                _bad(self, f, "must be an int >= 1")
+        if not isinstance(self.keep_period, int) or self.keep_period < 0:
+            _bad(self, "keep_period", "must be an int >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class LogConfig:
+    """Console, TensorBoard and (optionally) W&B."""
+
+    every: int = 10
+    """Log scalars every this many steps."""
+    tensorboard: bool = True
+    """Write TensorBoard event files under ``WORKDIR/tb``."""
+    depth_image_every: int = 0
+    """Every this many steps log an image of predicted vs true future depth (0: off)."""
+    wandb: bool = False
+    """Also log to Weights & Biases (needs ``wandb`` installed)."""
+    wandb_project: str = "gam_jax"
+    """W&B project name."""
+    progress: bool = True
+    """Show a progress bar on the console (process 0 only)."""
+
+    def __post_init__(self):
+        if not isinstance(self.every, int) or self.every < 1:
+            _bad(self, "every", "must be an int >= 1")
+        if not isinstance(self.depth_image_every, int) or self.depth_image_every < 0:
+            _bad(self, "depth_image_every", "must be an int >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """Periodic evaluation in the MJX simulator on the training accelerators."""
+
+    every: int = 0
+    """Every this many steps (0: off)."""
+    suite: str = "all"
+    """Task suite or comma-separated task names."""
+    episodes: int = 2
+    """Episodes per task."""
+    num_envs: int = 20
+    """Worlds simulated together."""
+
+    def __post_init__(self):
+        for f in ("every",):
+            if getattr(self, f) < 0:
+                _bad(self, f, "must be >= 0")
+        for f in ("episodes", "num_envs"):
+            if getattr(self, f) < 1:
+                _bad(self, f, "must be >= 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class InitConfig:
+    """Where the weights come from (default: random initialisation)."""
+
+    da3: str | None = None
+    """Converted DA3 weights (hub dir / file / .pth / params file) for the backbone."""
+    gam: str | None = None
+    """An official GAM checkpoint (``.pt``) or a gam_jax policy directory to start from."""
+    allow_pickle: bool = False
+    """Allow reading pickled torch files (only for files you trust)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Everything one training run needs."""
+
+    name: str = "demo"
+    """Run name (a label in logs and checkpoint metadata)."""
+    workdir: str = "runs/demo"
+    """Checkpoints, policy directories, TensorBoard logs and the saved config go here."""
+    model: GAMConfig = dataclasses.field(default_factory=lambda: gam.get_config("gam-small"))
+    """The GAM model; its geometry (H, C, image side, views) is the one source."""
+    data: DataConfig = dataclasses.field(default_factory=DataConfig)
+    """The RLDS mixture (``source='rlds'``)."""
+    source: Literal["rlds", "synthetic"] = "rlds"
+    """``rlds``: the data pipeline; ``synthetic``: random batches (benchmarks, tests)."""
+    batch_size: int = 8
+    """Global batch (all processes); each process loads batch_size / process_count."""
+    steps: int = 100
+    """Training steps."""
+    seed: int = 0
+    """Seed of the parameter init and of the step RNG."""
+    optim: OptimConfig = dataclasses.field(default_factory=OptimConfig)
+    mesh: MeshConfig = dataclasses.field(default_factory=MeshConfig)
+    checkpoint: CheckpointConfig = dataclasses.field(default_factory=CheckpointConfig)
+    log: LogConfig = dataclasses.field(default_factory=LogConfig)
+    eval: EvalConfig = dataclasses.field(default_factory=EvalConfig)
+    init: InitConfig = dataclasses.field(default_factory=InitConfig)
+    t5: str = "random"
+    """Instruction encoder: a HF T5 directory or hub id (paper: google-t5/t5-base), or
+    ``random`` for a small randomly initialised T5 with the byte tokenizer (offline demo)."""
+    frozen_dtype: Literal["auto", "float32", "bfloat16"] = "auto"
+    """Storage dtype of frozen params; ``auto`` = the backbone's compute dtype."""
+    on_nonfinite: Literal["stop", "skip"] = "stop"
+    """A non-finite loss or gradient: stop with a message, or skip the update (counted)."""
+    eval_dataset: str | None = None
+    """Dataset whose normalisation statistics go into the policy directories (default:
+    the first of the mixture)."""
+
+    def __post_init__(self):
+        m = self.model
+        if not isinstance(self.batch_size, int) or self.batch_size < 1:
+            _bad(self, "batch_size", "must be an int >= 1")
+        if not isinstance(self.steps, int) or self.steps < 0:
+            _bad(self, "steps", "must be an int >= 0")
+        if self.source not in ("rlds", "synthetic"):
+            _bad(self, "source", "must be 'rlds' or 'synthetic'")
+        if self.on_nonfinite not in ("stop", "skip"):
+            _bad(self, "on_nonfinite", "must be 'stop' or 'skip'")
+        if self.frozen_dtype not in ("auto", "float32", "bfloat16"):
+            _bad(self, "frozen_dtype", "must be 'auto', 'float32' or 'bfloat16'")
+        for field, want in (
+            ("views", DATA_VIEWS),
+            ("action_dim", DATA_ACTION_DIM),
+            ("proprio_dim", DATA_PROPRIO_DIM),
+        ):
+            if getattr(m, field) != want:
+                raise ValueError(
+                    f"TrainConfig.model.{field}={getattr(m, field)} but the data pipeline's "
+                    f"sample layout has {want} (gam_jax/batch.py)"
+                )
+        # One source of geometry: the data's window and augmentation follow the model.
+        object.__setattr__(self, "data", with_model_geometry(self.data, m))
+        if self.init.da3 and self.init.gam:
+            raise ValueError("TrainConfig.init: give init.da3 or init.gam, not both")
+
+    @property
+    def frozen_storage_dtype(self) -> str:
+        if self.frozen_dtype != "auto":
+            return self.frozen_dtype
+        return self.model.backbone.dtype
+
+    def replace(self, **changes) -> TrainConfig:
+        return dataclasses.replace(self, **changes)
+
+
+def geometry_pairs(cfg: TrainConfig) -> list[tuple[str, str, object]]:
+    """(model field, data field path, data value) for every geometry value the data copies."""
+    d = cfg.data
+    return [
+        ("history", "data.window.H", d.window.H),
+        ("chunk", "data.window.C", d.window.C),
+        ("image_size", "data.augment.image_size", d.augment.image_size),
+    ]
+
+
+def with_model_geometry(data: DataConfig, model: GAMConfig) -> DataConfig:
+    """``data`` with the window and augmentation geometry of ``model``."""
+    return dataclasses.replace(
+        data,
+        window=dataclasses.replace(data.window, H=model.history, C=model.chunk),
+        augment=dataclasses.replace(data.augment, image_size=model.image_size),
+    )
+
+
+def check_geometry_overrides(cfg: TrainConfig, overrides: dict[str, object]) -> None:
+    """Errors when a data geometry value the user gave disagrees with the model's.
+
+    Args:
+      cfg: the built config (its data geometry already follows the model).
+      overrides: data field path -> the value the user asked for, e.g.
+        ``{"data.window.H": 4}`` from ``--data.window.H 4`` on the command line.
+    """
+    for mf, df, _ in geometry_pairs(cfg):
+        if df in overrides:
+            mv = getattr(cfg.model, mf)
+            if overrides[df] != mv:
+                raise ValueError(
+                    f"--{df}={overrides[df]} disagrees with --model.{mf}={mv}: geometry comes "
+                    f"from the model config; set --model.{mf} only (the data follows)"
+                )
+
+
+# ----------------------------------------------------------------------------- presets
+def _demo() -> TrainConfig:
+    """gam-small at 56 px, H 2, C 8, on the simulator's expert demonstrations (CPU)."""
+    model = gam.get_config("gam-small", image_size=56, history=2, chunk=8)
+    model = model.replace(
+        predictor=dataclasses.replace(model.predictor, language_len=32, language_dim=64),
+        # No teacher or real-world depth needed: the demos render depth in the simulator.
+    )
+    data = DataConfig(
+        mixture=MixtureConfig(datasets=("gam_sim",), gam_sim_weight=1.0),
+        data_dir="runs/demo_data",
+        shuffle_buffer=500,
+        episode_buffer=8,
+        interleave=4,
+        parallel=2,
+        resume="exact",
+        deterministic=True,
+    )
+    cfg = TrainConfig(
+        name="demo",
+        workdir="runs/demo",
+        model=model,
+        data=with_model_geometry(data, model),
+        batch_size=8,
+        steps=300,
+        optim=OptimConfig(lr=1e-4, lr_mult_predictor=3.0, lr_mult_action_head=3.0),
+        checkpoint=CheckpointConfig(every=100, keep=2),
+        log=LogConfig(every=10, depth_image_every=100),
+        t5="random",
+        on_nonfinite="stop",
+    )
+    return cfg
+
+
+def _giant_pretrain() -> TrainConfig:
+    """The paper: DA3-giant (converted weights), L_s 12, H 4, C 8, batch 1024, AdamW."""
+    model = gam.get_config("gam-giant")
+    bb = dataclasses.replace(model.backbone, dtype="bfloat16", attn_impl="cudnn")
+    pred = dataclasses.replace(model.predictor, dtype="bfloat16", attn_impl="cudnn")
+    model = model.replace(backbone=bb, predictor=pred)
+    data = DataConfig(resume="reseed", shuffle_buffer=50_000)
+    return TrainConfig(
+        name="gam-giant-pretrain",
+        workdir="runs/gam-giant-pretrain",
+        model=model,
+        data=with_model_geometry(data, model),
+        batch_size=1024,
+        steps=200_000,
+        optim=OptimConfig(
+            lr=5.16e-5,
+            lr_mult_backbone=1.0,
+            lr_mult_predictor=10.0,
+            lr_mult_action_head=10.0,
+            schedule="constant",
+            eps=1e-6,
+            weight_decay=0.0,
+            clip_norm=1.0,
+        ),
+        mesh=MeshConfig(data=-1, fsdp=8),
+        checkpoint=CheckpointConfig(every=2000, keep=3, keep_period=20_000),
+        log=LogConfig(every=20, depth_image_every=2000),
+        t5="google-t5/t5-base",
+        init=InitConfig(da3="/ckpt/track4world_da3.pth"),
+    )
+
+
+def _giant_posttrain() -> TrainConfig:
+    """The reference's post-training recipe: H 1, LR 5e-5 (head x10, predictor x0.2),
+    warm-up 500, cosine to 1%, wd 0, clip 1.0, from a pretrained / imported GAM."""
+    pre = _giant_pretrain()
+    model = pre.model.replace(history=1)
+    # One benchmark dataset; our simulator's demonstrations by default. A LIBERO /
+    # robomimic HDF5 set converted with launch/convert_mimicgen.py is named the same way:
+    # --data.mixture.datasets mimicgen_libero10@/data/rlds/mimicgen_libero10/1.0.0
+    data = DataConfig(
+        mixture=MixtureConfig(datasets=("gam_sim",), gam_sim_weight=1.0),
+        resume="reseed",
+        shuffle_buffer=20_000,
+    )
+    return pre.replace(
+        name="gam-giant-posttrain",
+        workdir="runs/gam-giant-posttrain",
+        model=model,
+        data=with_model_geometry(data, model),
+        batch_size=24,
+        steps=150_000,
+        optim=OptimConfig(
+            lr=5e-5,
+            lr_mult_backbone=1.0,
+            lr_mult_predictor=0.2,
+            lr_mult_action_head=10.0,
+            schedule="cosine",
+            warmup_steps=500,
+            final_lr_fraction=0.01,
+            weight_decay=0.0,
+            clip_norm=1.0,
+            eps=1e-6,
+        ),
+        mesh=MeshConfig(data=-1, fsdp=1),
+        init=InitConfig(gam="/ckpt/gam_pretrained.pt", allow_pickle=True),
+    )
+
+
+_PRESETS = {
+    "demo": _demo,
+    "gam-giant-pretrain": _giant_pretrain,
+    "gam-giant-posttrain": _giant_posttrain,
+}
+PRESET_NAMES: tuple[str, ...] = tuple(_PRESETS)
+
+
+def get_config(name: str) -> TrainConfig:
+    """The preset ``name`` (one of :data:`PRESET_NAMES`)."""
+    if name not in _PRESETS:
+        raise ValueError(f"unknown training preset {name!r}; choose one of {list(PRESET_NAMES)}")
+    return _PRESETS[name]()
+
+
+__all__ = [
+    "REMAT",
+    "AugmentConfig",
+    "CheckpointConfig",
+    "EvalConfig",
+    "InitConfig",
+    "LogConfig",
+    "MeshConfig",
+    "OptimConfig",
+    "PRESET_NAMES",
+    "TrainConfig",
+    "WindowConfig",
+    "get_config",
+    "check_geometry_overrides",
+    "with_model_geometry",
+]

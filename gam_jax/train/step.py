@@ -1,0 +1,68 @@
+"""One training step: loss, gradients of the trainable params, AdamW, non-finite guard.
+
+:func:`make_step` returns the pure step function; :func:`jit_step` compiles it with
+explicit shardings (state in, state out, donated) for a mesh. The step never applies an
+update computed from a non-finite loss or gradient: the state is kept as it was and
+``metrics["finite"]`` is False; the trainer then stops (or counts a skip).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from gam_jax.batch import FIELDS, MODEL_FIELDS
+from gam_jax.models.gam import GAM, GAMConfig
+from gam_jax.train.state import TrainState, merge
+
+MODEL_KEYS = frozenset(FIELDS) | frozenset(MODEL_FIELDS)
+
+
+def model_batch(batch: Mapping) -> dict:
+    """The keys of a batch the model reads (drops host-only and bookkeeping keys)."""
+    return {k: v for k, v in batch.items() if k in MODEL_KEYS}
+
+
+def make_step(model_config: GAMConfig, optimizer: optax.GradientTransformation):
+    """``step(state, batch) -> (state, metrics)``; batch in the model stage layout."""
+    model = GAM(model_config)
+
+    def step(state: TrainState, batch: Mapping) -> tuple[TrainState, dict]:
+        key, sub = jax.random.split(jax.random.wrap_key_data(state.rng))
+
+        def loss_fn(trainable):
+            return model.loss(merge(trainable, state.frozen), batch, sub)
+
+        (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
+        grad_norm = optax.global_norm(grads)
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
+
+        def keep(new, old):
+            return jax.tree_util.tree_map(lambda n, o: jnp.where(finite, n, o), new, old)
+
+        new = state.replace(
+            step=state.step + 1,
+            params=keep(params, state.params),
+            opt_state=keep(opt_state, state.opt_state),
+            rng=jax.random.key_data(key),
+            skipped=state.skipped + (~finite).astype(jnp.int32),
+        )
+        metrics = {**metrics, "grad_norm": grad_norm, "finite": finite}
+        return new, metrics
+
+    return step
+
+
+def jit_step(step_fn, state_shardings, batch_sharding, metrics_sharding):
+    """The step compiled with explicit shardings; the input state is donated."""
+    return jax.jit(
+        step_fn,
+        in_shardings=(state_shardings, batch_sharding),
+        out_shardings=(state_shardings, metrics_sharding),
+        donate_argnums=(0,),
+    )

@@ -1,0 +1,430 @@
+"""The training loop: mesh, state, data, step, checkpoints, logs, preemption.
+
+    from gam_jax.train import get_config, train
+    summary = train(get_config("demo"))
+
+:func:`train` resumes by itself from the newest complete checkpoint in ``workdir``,
+saves every ``checkpoint.every`` steps, at the end and on SIGTERM / SIGINT (then exits
+cleanly), writes a params-only policy directory beside every checkpoint
+(``workdir/policy_STEP``, evaluable with ``launch/evaluate.py``), and stops with
+:class:`NonFiniteError` on a non-finite loss or gradient (or skips the update,
+``on_nonfinite="skip"``) without ever saving such a state.
+
+Non-finite values are checked when the step's metrics reach the host (at every log step
+and before every save), so the device queue stays full; the step itself never applies a
+non-finite update, so no state is corrupted in between.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import logging
+import shutil
+import signal
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gam_jax.data.handoff import to_global
+from gam_jax.models.gam import GAM
+from gam_jax.train import checkpoints as ckpt_lib
+from gam_jax.train import data as data_lib
+from gam_jax.train import flops as flops_lib
+from gam_jax.train import language as language_lib
+from gam_jax.train import optim
+from gam_jax.train import sharding as shard_lib
+from gam_jax.train import state as state_lib
+from gam_jax.train.config import TrainConfig
+from gam_jax.train.logging import Reporter, depth_panel
+from gam_jax.train.step import jit_step, make_step, model_batch
+from gam_jax.utils.config import from_dict, to_dict
+
+log = logging.getLogger(__name__)
+META_FORMAT = "gam_jax.train/1"
+
+
+class NonFiniteError(RuntimeError):
+    """A step produced a non-finite loss or gradient (``on_nonfinite='stop'``)."""
+
+
+class Preempted(Exception):
+    """SIGTERM / SIGINT arrived; the trainer saved and stopped."""
+
+
+@dataclasses.dataclass
+class _Signals:
+    """Records SIGTERM / SIGINT instead of dying mid-step."""
+
+    received: str | None = None
+
+    def install(self):
+        self._old = {}
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            try:
+                self._old[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread (e.g. a notebook worker)
+                pass
+        return self
+
+    def _handle(self, signum, frame):
+        self.received = signal.Signals(signum).name
+
+    def restore(self):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+# --------------------------------------------------------------------------- pieces
+def abstract_state(cfg: TrainConfig, optimizer, mesh):
+    """The state's ShapeDtypeStructs with their shardings (nothing allocated)."""
+    shapes = GAM(cfg.model).param_shapes()
+    rng = jax.ShapeDtypeStruct((2,), jnp.uint32)
+    fdt = cfg.frozen_storage_dtype
+    tree = jax.eval_shape(
+        lambda p, r: state_lib.create(p, cfg.model, optimizer, r, fdt), shapes, rng
+    )
+    return ckpt_lib.abstract(tree, shard_lib.tree_shardings(tree, mesh, cfg.mesh))
+
+
+def initial_params(cfg: TrainConfig, rng) -> dict:
+    """Random params, or the DA3 / GAM weights named by ``cfg.init``."""
+    init = cfg.init
+    if init.gam:
+        return _gam_params(cfg, init.gam)
+    if init.da3:
+        from gam_jax.weights import gam_reference
+
+        return gam_reference.init_with_da3(cfg.model, rng, init.da3, allow_pickle=init.allow_pickle)
+    return GAM(cfg.model).init(rng)
+
+
+def _gam_params(cfg: TrainConfig, source: str) -> dict:
+    path = Path(source).expanduser()
+    if path.is_dir():
+        from gam_jax.weights import params_io
+
+        params, _ = params_io.load_params(path / "params.safetensors")
+    else:
+        from gam_jax.weights import gam_reference
+
+        params = gam_reference.load_checkpoint(path, allow_pickle=cfg.init.allow_pickle).params
+    want = GAM(cfg.model).param_shapes()
+    got = jax.tree_util.tree_map(lambda x: tuple(np.shape(x)), params)
+    exp = jax.tree_util.tree_map(lambda x: tuple(x.shape), want)
+    if jax.tree_util.tree_structure(got) != jax.tree_util.tree_structure(exp) or got != exp:
+        raise ValueError(
+            f"--init.gam {source}: its parameters do not match TrainConfig.model "
+            f"({cfg.model.name}); check the model config (e.g. predictor width, language_dim)"
+        )
+    return params
+
+
+def _norm_stats(stats: dict, name: str | None):
+    """(action, proprio) NormStats of dataset ``name`` (default: the first)."""
+    from gam_jax.policy.normalization import NormStats
+
+    if not stats:
+        return NormStats.identity(7), NormStats.identity(7)
+    name = name or next(iter(stats))
+    if name not in stats:
+        raise ValueError(f"TrainConfig.eval_dataset={name!r} is not in the mixture {list(stats)}")
+    s = stats[name]
+    return NormStats.from_dataset_stats(s, "action"), NormStats.from_dataset_stats(s, "proprio")
+
+
+def _host_params(state) -> dict:
+    """Full params as float32 numpy on every process (gathered across hosts)."""
+    params = state_lib.full_params(state)
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        params = multihost_utils.process_allgather(params, tiled=True)
+    return jax.tree_util.tree_map(lambda x: np.asarray(x, np.float32), jax.device_get(params))
+
+
+def write_policy(cfg: TrainConfig, state, step: int, stats: dict, language) -> Path:
+    """``workdir/policy_STEP``: a params-only policy directory (process 0 writes it)."""
+    from gam_jax.policy.checkpoint import save_policy
+
+    params = _host_params(state)
+    out = Path(cfg.workdir).expanduser() / f"policy_{step}"
+    if jax.process_index() != 0:
+        return out
+    action, proprio = _norm_stats(stats, cfg.eval_dataset)
+    model = dataclasses.replace(
+        cfg.model, backbone=dataclasses.replace(cfg.model.backbone, param_dtype="float32")
+    )
+    bundle = language is not None and language.tokenizer == "bytes"
+    return save_policy(
+        out,
+        model,
+        params,
+        action,
+        proprio,
+        t5=None if language is None else language.source,
+        tokenizer="bytes" if language is None else language.tokenizer,
+        bundle_t5=bundle,
+        overwrite=True,
+    )
+
+
+def _prune_policies(workdir: Path, keep_steps: set[int]) -> None:
+    for d in workdir.glob("policy_*"):
+        try:
+            step = int(d.name.split("_", 1)[1])
+        except ValueError:
+            continue
+        if step not in keep_steps:
+            shutil.rmtree(d, ignore_errors=True)
+
+
+# ----------------------------------------------------------------------------- loop
+def train(cfg: TrainConfig, *, stop_after: int | None = None) -> dict:
+    """Runs (or resumes) training; returns a summary dict (also ``workdir/summary.json``).
+
+    Args:
+      cfg: the run config.
+      stop_after: stop (with a checkpoint) after this many steps of this call, as a
+        preemption would (tests use it).
+    """
+    workdir = Path(cfg.workdir).expanduser().resolve()
+    workdir.mkdir(parents=True, exist_ok=True)
+    pidx, pcount = jax.process_index(), jax.process_count()
+    is_main = pidx == 0
+    mesh = shard_lib.make_mesh(cfg.mesh)
+    shard_lib.check_batch_divisible(cfg.batch_size, mesh)
+    shapes = GAM(cfg.model).param_shapes()
+    labels = state_lib.trainable_labels(shapes, cfg.model)
+    optimizer = optim.make(cfg.optim, labels, cfg.steps)
+    target = abstract_state(cfg, optimizer, mesh)
+    state_shardings = jax.tree_util.tree_map(lambda x: x.sharding, target)
+    batch_sh = shard_lib.batch_sharding(mesh)
+    step_fn = jit_step(
+        make_step(cfg.model, optimizer), state_shardings, batch_sh, shard_lib.replicated(mesh)
+    )
+    exact_data = cfg.source == "rlds" and cfg.data.resume == "exact"
+    ckpts = ckpt_lib.Checkpoints(workdir, cfg.checkpoint, with_data=exact_data)
+
+    # ---- state: resume or fresh
+    resumed = None
+    if cfg.checkpoint.resume:
+
+        def loader_factory(meta):
+            st = _stats_from_meta(meta)
+            return data_lib.make_loader(
+                cfg, int(meta["step"]), process_index=pidx, process_count=pcount, stats_override=st
+            )
+
+        resumed = ckpts.restore_latest(target, loader_factory if exact_data else None)
+    if resumed is not None:
+        start, state, meta, loader = resumed
+        stats = _stats_from_meta(meta)
+        if loader is None:
+            loader = data_lib.make_loader(
+                cfg, start, process_index=pidx, process_count=pcount, stats_override=stats or None
+            )
+        if is_main:
+            log.info("resumed from %s (step %d)", ckpts.step_dir(start), start)
+    else:
+        start = 0
+        loader = data_lib.make_loader(cfg, 0, process_index=pidx, process_count=pcount)
+        stats = data_lib.loader_stats(loader)
+        rng = jax.random.key(cfg.seed)
+        params = initial_params(cfg, jax.random.fold_in(rng, 0))
+        create = jax.jit(
+            lambda p, r: state_lib.create(p, cfg.model, optimizer, r, cfg.frozen_storage_dtype),
+            out_shardings=state_shardings,
+        )
+        state = create(params, jax.random.key_data(jax.random.fold_in(rng, 1)))
+        del params
+
+    language = None
+    if cfg.model.predictor.use_language:
+        language = language_lib.build(cfg.t5, cfg.model, workdir, seed=cfg.seed)
+    if is_main:
+        (workdir / "config.json").write_text(
+            json.dumps(to_dict(cfg), indent=2, sort_keys=True) + "\n"
+        )
+
+    per_sample = flops_lib.train_flops_per_sample(cfg.model)
+    reporter = Reporter(
+        cfg.log,
+        workdir,
+        total_steps=cfg.steps,
+        start_step=start,
+        enabled=is_main,
+        run_name=cfg.name,
+        config_dict=to_dict(cfg),
+    )
+    signals = _Signals().install()
+    pending: list[tuple[int, dict]] = []  # (step, device metrics) not yet checked
+    losses: dict[int, float] = {}
+    seen = np.zeros(len(getattr(loader, "names", [])) or 1, np.int64)
+    step = start
+    t_last, step_last = time.time(), start
+    stopped = None
+
+    def meta_for(s: int) -> dict:
+        return {
+            "format": META_FORMAT,
+            "step": s,
+            "config": to_dict(cfg),
+            "stats": {k: v.to_dict() for k, v in stats.items()},
+            "data_resume": "exact"
+            if exact_data
+            else ("reseed" if cfg.source == "rlds" else "step"),
+            "process_count": pcount,
+            "skipped": int(state.skipped),
+        }
+
+    def drain() -> dict:
+        """Fetches pending metrics, checks them, returns the newest step's (host floats)."""
+        newest = {}
+        for s, m in pending:
+            host = {k: float(v) for k, v in jax.device_get(m).items()}
+            losses[s] = host["loss"]
+            if not host["finite"]:
+                terms = {k: v for k, v in host.items() if k.startswith("loss")}
+                msg = (
+                    f"non-finite loss or gradient at step {s}: "
+                    + ", ".join(f"{k}={v:.4g}" for k, v in sorted(terms.items()))
+                    + f", grad_norm={host['grad_norm']:.4g}"
+                )
+                if cfg.on_nonfinite == "stop":
+                    pending.clear()
+                    raise NonFiniteError(
+                        msg + " (the update was not applied; no checkpoint of this step is written)"
+                    )
+                reporter.message("skipped update: " + msg)
+            newest = {**host, "step": s}
+        pending.clear()
+        return newest
+
+    def save(s: int) -> None:
+        drain()
+        ckpts.save(s, state, meta_for(s), loader if exact_data else None)
+        if cfg.checkpoint.policy:
+            write_policy(cfg, state, s, stats, language)
+            if is_main:
+                ckpts.wait()
+                _prune_policies(workdir, set(ckpts.steps()) | {s})
+
+    try:
+        while step < cfg.steps:
+            host = next(loader)
+            if "dataset_id" in host:
+                np.add.at(seen, np.clip(host["dataset_id"], 0, len(seen) - 1), 1)
+            batch = model_batch(host)
+            if language is not None:
+                batch["language_emb"], batch["language_mask"] = language(host["language"])
+            batch = to_global(batch, batch_sh)
+            state, metrics = step_fn(state, batch)
+            step += 1
+            pending.append((step, metrics))
+            if step % cfg.log.every == 0 or step == cfg.steps:
+                m = drain()
+                now = time.time()
+                dt = (now - t_last) / max(1, step - step_last)
+                t_last, step_last = now, step
+                m.pop("finite", None)
+                m.pop("step", None)
+                m["step_ms"] = 1e3 * dt
+                m["samples_per_s"] = cfg.batch_size / dt
+                peak = flops_lib.peak_flops(jax.devices()[0])
+                if peak:
+                    m["mfu"] = per_sample * m["samples_per_s"] / (peak * jax.device_count())
+                for g, lr in optim.learning_rates(cfg.optim, cfg.steps, step).items():
+                    m[f"lr/{g}"] = lr
+                names = getattr(loader, "names", ["synthetic"])
+                for i, n in enumerate(names[: len(seen)]):
+                    m[f"data_share/{n}"] = float(seen[i] / max(1, seen.sum()))
+                m["skipped_updates"] = float(state.skipped) if cfg.on_nonfinite == "skip" else 0.0
+                reporter.scalars(step, m)
+            if cfg.log.depth_image_every and step % cfg.log.depth_image_every == 0:
+                _log_depth(reporter, cfg, state, batch, step)
+            done = step == cfg.steps
+            preempt = signals.received or (stop_after is not None and step - start >= stop_after)
+            if step % cfg.checkpoint.every == 0 or done or preempt:
+                save(step)
+            if preempt and not done:
+                stopped = signals.received or "stop_after"
+                break
+        ckpts.wait()
+    finally:
+        signals.restore()
+        reporter.close()
+        ckpts.close()
+
+    summary = {
+        "workdir": str(workdir),
+        "start_step": start,
+        "step": step,
+        "stopped": stopped,
+        "losses": [losses[s] for s in sorted(losses)],
+        "loss_steps": sorted(losses),
+        "checkpoints": str(ckpts.directory),
+        "policy": str(workdir / f"policy_{step}") if cfg.checkpoint.policy else None,
+        "tensorboard": str(workdir / "tb") if cfg.log.tensorboard else None,
+        "skipped_updates": int(state.skipped),
+    }
+    if is_main:
+        (workdir / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    return summary
+
+
+def _stats_from_meta(meta: dict) -> dict:
+    from gam_jax.data.stats import DatasetStats
+
+    return {k: DatasetStats.from_dict(v) for k, v in meta.get("stats", {}).items()}
+
+
+def _log_depth(reporter, cfg: TrainConfig, state, batch, step: int) -> None:
+    """Predicted vs true future depth of the first sample, last context step."""
+    if "depth" not in batch or not reporter.enabled:
+        return
+    model = GAM(cfg.model)
+    params = state_lib.full_params(state)
+    b1 = jax.tree_util.tree_map(lambda x: x[:1], batch)
+    out = _depth_fn(model)(params, b1)
+    pred = np.asarray(jax.device_get(out))[0, -1]
+    true = np.asarray(jax.device_get(b1["depth"]))[0, -1]
+    mask = np.asarray(jax.device_get(b1["depth_mask"]))[0, -1] if "depth_mask" in b1 else None
+    # The model predicts depth up to the scene scale: show it rescaled to the truth's median.
+    if mask is not None and mask.any():
+        pred = pred * np.median(true[mask]) / max(np.median(pred[mask]), 1e-6)
+    reporter.image(step, "depth/predicted_top_true_bottom", depth_panel(pred, true, mask))
+
+
+@functools.cache
+def _depth_fn(model: GAM):
+    @jax.jit
+    def fn(params, batch):
+        h = batch["step_mask"].shape[1]
+        tokens = model.encode(params, batch["images"])[:, :h]
+        out = model.forward(
+            params,
+            tokens,
+            batch["proprio"],
+            batch["prev_actions"],
+            batch.get("language_emb"),
+            batch.get("language_mask"),
+            batch["step_mask"].astype(bool),
+            depth=True,
+        )
+        return out["depth"]
+
+    return fn
+
+
+def load_run_config(workdir: str | Path) -> TrainConfig:
+    """The config saved in a run directory."""
+    path = Path(workdir).expanduser() / "config.json"
+    try:
+        return from_dict(TrainConfig, json.loads(path.read_text()), _where=str(path))
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: not a training run directory (no config.json)") from None
