@@ -126,7 +126,7 @@ def _gam_params(cfg: TrainConfig, source: str) -> dict:
 
 def _norm_stats(stats: dict, name: str | None):
     """(action, proprio) NormStats of dataset ``name`` (default: the first)."""
-    from gam_jax.policy.normalization import NormStats
+    from gam_jax.normalization import NormStats
 
     if not stats:
         return NormStats.identity(7), NormStats.identity(7)

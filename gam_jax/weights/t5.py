@@ -196,3 +196,55 @@ def load_tokenizer(
         reason,
     )
     return ByteTokenizer(max_length)
+
+
+def to_state_dict(params: Mapping[str, Any], config: T5Config) -> dict[str, np.ndarray]:
+    """Encoder params -> an HF ``T5EncoderModel`` state dict (the inverse of
+    :func:`convert_state_dict`)."""
+    c = config
+    a = lambda x: np.asarray(x, np.float32)  # noqa: E731
+    sd = {
+        "shared.weight": a(params["token_embed"]["embedding"]),
+        "encoder.block.0.layer.0.SelfAttention.relative_attention_bias.weight": a(
+            params["relative_attention_bias"]["embedding"]
+        ),
+        "encoder.final_layer_norm.weight": a(params["final_norm"]["scale"]),
+    }
+    sd["encoder.embed_tokens.weight"] = sd["shared.weight"]
+    for i in range(c.num_layers):
+        blk, pre = params[f"blocks_{i}"], f"encoder.block.{i}.layer"
+        for n in ("q", "k", "v", "o"):
+            sd[f"{pre}.0.SelfAttention.{n}.weight"] = a(blk["attn"][n]["kernel"]).T
+        for n, p in blk["ffn"].items():
+            sd[f"{pre}.1.DenseReluDense.{n}.weight"] = a(p["kernel"]).T
+        sd[f"{pre}.0.layer_norm.weight"] = a(blk["attn_norm"]["scale"])
+        sd[f"{pre}.1.layer_norm.weight"] = a(blk["ffn_norm"]["scale"])
+    return sd
+
+
+def save(params: Mapping[str, Any], config: T5Config, path: str | Path) -> Path:
+    """Writes an HF-layout encoder checkpoint (``config.json`` + ``model.safetensors``)
+    that :func:`load` (and ``transformers.T5EncoderModel``) reads back."""
+    from gam_jax.weights import safetensors_io
+
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    hf = {
+        "model_type": "t5",
+        "architectures": ["T5EncoderModel"],
+        "vocab_size": config.vocab_size,
+        "d_model": config.d_model,
+        "d_kv": config.d_kv,
+        "d_ff": config.d_ff,
+        "num_layers": config.num_layers,
+        "num_heads": config.num_heads,
+        "relative_attention_num_buckets": config.relative_attention_num_buckets,
+        "relative_attention_max_distance": config.relative_attention_max_distance,
+        "layer_norm_epsilon": config.layer_norm_epsilon,
+        "feed_forward_proj": config.feed_forward_proj,
+        "dropout_rate": 0.0,
+        "is_encoder_decoder": False,
+    }
+    safetensors_io.save(to_state_dict(params, config), path / "model.safetensors")
+    (path / "config.json").write_text(json.dumps(hf, indent=2) + "\n")
+    return path
