@@ -10,8 +10,9 @@ CHECKPOINT is ``expert`` (the scripted experts, closed loop on privileged state)
 or a reference GAM training checkpoint (``.pt``), both read by
 :func:`gam_jax.policy.load_policy`. Writes ``report.json``
 (success per task, per perturbation axis and level, per both, mean episode length),
-``rollouts.mp4`` (a grid of the first ``video_envs`` worlds, green frame = success) and
-``rollouts.png`` (its last frame) into ``--out``. Deterministic given ``--seed``.
+``rollouts.mp4`` (a grid of the first ``video_envs`` episodes, green frame = success) and
+``rollouts.png`` (its last frame) into ``--out``. Deterministic given ``--seed``. At most
+``--num-envs`` worlds run together, never more than there are episodes.
 """
 
 from __future__ import annotations
@@ -19,56 +20,64 @@ from __future__ import annotations
 import dataclasses
 import time
 from pathlib import Path
+from typing import Annotated
 
 import tyro
+
+DEFAULT_IMAGE_SIZE, DEFAULT_CHUNK = 224, 8  # for expert / random (a GAM policy has its own)
 
 
 @dataclasses.dataclass(frozen=True)
 class Args:
-    """Evaluation.
+    """Evaluates a policy on the MJX task suite."""
 
-    checkpoint: ``expert``, ``random``, a policy directory or a reference ``.pt``.
-    suite: suite name (``all``) or comma-separated task names.
-    episodes: episodes per task and perturbation level.
-    perturb: e.g. ``camera:1,3,5 lighting noise:5`` (levels 1-5 if none given).
-    num_envs: worlds per batch.
-    chunk: control steps executed open loop per policy call.
-    image_size: camera resolution given to the policy.
-    robot: ``robosuite`` or ``menagerie``.
-    out: output directory.
-    video_envs: worlds of the first batch recorded into the video grid (0: none).
-    video_size: video tile resolution.
-    t5: T5 checkpoint directory or hub id, overriding the one the checkpoint names.
-    tokenizer: ``hf`` or ``bytes``; default: the checkpoint's.
-    allow_pickle: let a reference ``.pt`` run pickle code (trusted files only).
-    use_ema: reference ``.pt``: evaluate the EMA weights.
-    """
-
-    checkpoint: tyro.conf.Positional[str]
+    checkpoint: tyro.conf.Positional[Annotated[str, tyro.conf.arg(metavar="CHECKPOINT")]]
+    """``expert``, ``random``, a policy directory or a reference ``.pt``."""
     suite: str = "all"
+    """Suite name (``all``) or comma-separated task names."""
     episodes: int = 10
+    """Episodes per task and perturbation level."""
     perturb: tuple[str, ...] = ()
+    """Perturbations, e.g. ``camera:1,3,5 lighting noise:5`` (levels 1-5 if none given)."""
     num_envs: int = 64
-    chunk: int = 8
+    """Most worlds simulated together (fewer when the episodes need fewer)."""
+    chunk: int | None = None
+    """Control steps executed open loop per policy call (default: the policy's C; 8)."""
     seed: int = 0
-    image_size: int = 224
+    """Base seed: episode i draws its randomness from (seed, i)."""
+    image_size: int | None = None
+    """Camera resolution given to the policy (default: the policy's; 224)."""
     robot: str = "robosuite"
+    """``robosuite`` or ``menagerie``."""
     out: str = "runs/eval"
+    """Output directory (report.json, rollouts.mp4, rollouts.png)."""
     video_envs: int = 8
+    """Episodes of the first batch filmed into the video grid (0: no video)."""
     video_size: int = 128
+    """Video tile resolution in pixels."""
     t5: str | None = None
+    """T5 checkpoint directory or hub id, overriding the one the checkpoint names."""
     tokenizer: str | None = None
+    """``hf`` or ``bytes``; default: the checkpoint's."""
     allow_pickle: bool = False
+    """Let a reference ``.pt`` run pickle code (trusted files only)."""
     use_ema: bool = False
+    """Reference ``.pt``: evaluate the EMA weights."""
+    verbose: bool = False
+    """Show Warp's messages (one line per kernel module loaded)."""
 
 
-def make_policy(args: Args, control):
+def make_policy(args: Args, control, num_envs: int):
+    """(policy adapter, image size, chunk): ``--image-size`` / ``--chunk`` when given (checked
+    against a GAM policy's), else the policy's own (224 px and 8 for expert / random)."""
     from gam_jax.sim import policies
 
+    size = DEFAULT_IMAGE_SIZE if args.image_size is None else args.image_size
+    chunk = DEFAULT_CHUNK if args.chunk is None else args.chunk
     if args.checkpoint == "expert":
-        return policies.ExpertPolicy()
+        return policies.ExpertPolicy(), size, chunk
     if args.checkpoint == "random":
-        return policies.RandomPolicy(chunk=args.chunk, seed=args.seed)
+        return policies.RandomPolicy(chunk=chunk, seed=args.seed), size, chunk
     path = Path(args.checkpoint)
     if not path.exists():
         raise FileNotFoundError(
@@ -78,48 +87,61 @@ def make_policy(args: Args, control):
 
     policy = load_policy(
         path,
-        num_envs=args.num_envs,
+        num_envs=num_envs,
         t5=args.t5,
         tokenizer=args.tokenizer,
         use_ema=args.use_ema,
         allow_pickle=args.allow_pickle,
     )
-    if policy.config.image_size != args.image_size:
+    size, c = policy.config.image_size, policy.config.chunk
+    if args.image_size not in (None, size):
         raise ValueError(
-            f"{path}: the policy sees {policy.config.image_size} px images; "
-            f"run with --image-size {policy.config.image_size}"
+            f"{path}: the policy sees {size} px images; run with --image-size {size} "
+            "(or leave it out)"
         )
-    if args.chunk > policy.config.chunk:
+    if args.chunk is not None and args.chunk > c:
         raise ValueError(
-            f"{path}: the policy predicts {policy.config.chunk} actions per call; "
-            f"--chunk {args.chunk} would run past them (use --chunk <= {policy.config.chunk})"
+            f"{path}: the policy predicts {c} actions per call; "
+            f"--chunk {args.chunk} would run past them (use --chunk <= {c})"
         )
-    return policies.GAMPolicy(policy, control)
+    return policies.GAMPolicy(policy, control), size, c if args.chunk is None else args.chunk
 
 
 def main(args: Args) -> int:
     import numpy as np
 
-    from gam_jax.sim import evaluator, video
-    from gam_jax.sim.env import BatchedEnv, EnvConfig, SceneConfig
+    from gam_jax.sim import assets, evaluator, video
+    from gam_jax.sim.controller import ControlConfig
+    from gam_jax.sim.scene import SceneConfig
+    from gam_jax.utils.cli import user_errors
 
-    cfg = evaluator.EvalConfig(
-        suite=args.suite,
-        episodes=args.episodes,
-        perturb=tuple(args.perturb),
-        chunk=args.chunk,
-        seed=args.seed,
-        video_envs=min(args.video_envs, args.num_envs),
-    )
-    env_cfg = EnvConfig(
-        scene=SceneConfig(robot=args.robot), image_size=args.image_size, depth=False
-    )
-    policy = make_policy(args, env_cfg.control)
+    with user_errors():  # bad values and paths of the command line: one line, exit 2
+        cfg = evaluator.EvalConfig(
+            suite=args.suite,
+            episodes=args.episodes,
+            perturb=tuple(args.perturb),
+            chunk=DEFAULT_CHUNK if args.chunk is None else args.chunk,
+            seed=args.seed,
+        )
+        num_envs = evaluator.batch_size(cfg, args.num_envs)
+        scene = SceneConfig(robot=args.robot)
+        # A missing robot model is the user's to install: say so before building anything.
+        if args.robot == "robosuite":
+            assets.robosuite_assets()
+        else:
+            assets.menagerie_panda()
+        control = ControlConfig()
+        policy, image_size, chunk = make_policy(args, control, num_envs)
+        video_envs = min(max(args.video_envs, 0), num_envs)
+        cfg = dataclasses.replace(cfg, chunk=chunk, video_envs=video_envs)
+        from gam_jax.sim.env import BatchedEnv, EnvConfig  # MJX-Warp: a slow import, last
+
+        env_cfg = EnvConfig(scene=scene, control=control, image_size=image_size, depth=False)
     expert = args.checkpoint == "expert"
     t0 = time.time()
     env = BatchedEnv(
         env_cfg,
-        num_envs=args.num_envs,
+        num_envs=num_envs,
         render=not expert,
         video_envs=cfg.video_envs,
         video_size=args.video_size,
@@ -130,6 +152,9 @@ def main(args: Args) -> int:
     report = {
         "checkpoint": args.checkpoint,
         "args": dataclasses.asdict(args),
+        "num_envs": num_envs,
+        "image_size": image_size,
+        "chunk": chunk,
         **summary,
         "seconds": time.time() - t0,
         **evaluator.environment_info(),
@@ -157,4 +182,4 @@ def main(args: Args) -> int:
 if __name__ == "__main__":
     from gam_jax.sim import cli
 
-    cli.run(main, Args)
+    cli.run(main, Args, description=__doc__)

@@ -5,6 +5,9 @@ run in batches of ``num_envs`` worlds: each batch resets all worlds, then altern
 policy call (all worlds at once) and one jitted open-loop chunk of control steps until
 every world is done (success, step limit, or unstable physics). Episode ``i`` draws its
 randomness from ``(seed, i)`` alone, so results do not depend on the batch size.
+:func:`batch_size` picks ``num_envs`` for a plan (never more worlds than episodes); when the
+last batch is not full its spare worlds replay the last episode, and they are neither
+counted nor filmed.
 """
 
 from __future__ import annotations
@@ -61,7 +64,12 @@ def parse_perturbations(specs) -> list[tuple[int, int]]:
         axis = perturb.axis_index(name.strip())
         if axis == perturb.NONE:
             continue
-        lv = [int(x) for x in levels.split(",") if x.strip()] if levels else list(range(1, 6))
+        try:
+            lv = [int(x) for x in levels.split(",") if x.strip()] if levels else [1, 2, 3, 4, 5]
+        except ValueError:
+            raise ValueError(
+                f"{spec!r}: perturbation levels must be integers in 1..5, e.g. 'camera:1,3'"
+            ) from None
         for level in lv:
             if not 1 <= level <= perturb.MAX_LEVEL:
                 raise ValueError(f"{spec!r}: perturbation levels must be in 1..5, got {level}")
@@ -95,6 +103,20 @@ class Plan:
         return len(self.task)
 
 
+def batch_size(cfg: EvalConfig, max_envs: int) -> int:
+    """Worlds per batch for ``cfg``'s episodes on at most ``max_envs`` worlds.
+
+    As few batches as ``max_envs`` allows, with the episodes spread evenly over them: never
+    more worlds than episodes, and at most ``batches - 1`` spare worlds in the last batch
+    (100 episodes on 64 worlds run as 2 x 50, 2 episodes on 64 worlds as 1 x 2).
+    """
+    if max_envs < 1:
+        raise ValueError(f"num_envs must be >= 1, got {max_envs}")
+    n = len(Plan.of(cfg))
+    batches = -(-n // max_envs)
+    return -(-n // batches)
+
+
 def _instructions(task, axis, level) -> list[str]:
     return [
         perturb.instruction(tasks.TASK_NAMES[t], int(a), int(lv))
@@ -111,7 +133,8 @@ def run(env, policy, cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
 
     Returns a dict with per-episode arrays (``task``, ``axis``, ``level``, ``success``,
     ``length``, ``failed``) and ``frames`` (T, K, S, S, 3) of the first batch's first
-    ``video_envs`` worlds (or None).
+    K = min(``video_envs``, episodes) worlds (or None), with ``video_success`` (K,) and
+    ``video_episodes`` (K,): spare worlds of a batch larger than the plan are not filmed.
     """
     from tqdm.auto import tqdm
 
@@ -169,8 +192,10 @@ def run(env, policy, cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
         )[real]
         failed[idx[real]] = np.asarray(s.failed)[real]
         if rec and frames:
-            frames_out = np.concatenate(frames, 0)[:, : cfg.video_envs]
-            video_success = np.asarray(s.success)[: cfg.video_envs]
+            k = min(cfg.video_envs, env.video_envs, int(real.sum()))  # real episodes only
+            frames_out = np.concatenate(frames, 0)[:, :k]
+            video_success = np.asarray(s.success)[:k]
+            video_episodes = idx[:k]
         bar.update(int(real.sum()))
     bar.close()
     out = {
@@ -184,6 +209,7 @@ def run(env, policy, cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
     }
     if frames_out is not None:
         out["video_success"] = video_success
+        out["video_episodes"] = video_episodes
     return out
 
 

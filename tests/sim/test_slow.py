@@ -32,6 +32,11 @@ def test_expert_success_at_least_95_percent(robot, tmp_path):
 
 @pytest.mark.slow
 def test_evaluate_command_line(tmp_path):
+    """4 episodes asked of 64 worlds: 4 are simulated and filmed (each tile a different
+    episode, no padded copies), and Warp's kernel-load lines stay hidden."""
+    import numpy as np
+    from PIL import Image
+
     out = tmp_path / "eval"
     cmd = [
         sys.executable,
@@ -42,13 +47,13 @@ def test_evaluate_command_line(tmp_path):
         "--episodes",
         "2",
         "--num-envs",
-        "4",
+        "64",
         "--image-size",
         "32",
         "--video-envs",
-        "2",
+        "8",
         "--video-size",
-        "32",
+        "16",
         "--out",
         str(out),
         "--perturb",
@@ -57,10 +62,20 @@ def test_evaluate_command_line(tmp_path):
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1500, env=env, cwd=ROOT)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert "load on device" not in proc.stdout + proc.stderr  # Warp quiet without --verbose
     report = json.loads((out / "report.json").read_text())
     assert report["episodes"] == 4 and set(report["per_perturbation"]) == {"none", "noise"}
+    assert report["num_envs"] == 4
     assert report["per_task"]["lift_can"]["mean_length"] == tasks.TASKS["lift_can"].max_steps
-    assert (out / "rollouts.mp4").stat().st_size > 1000 and (out / "rollouts.png").exists()
+    assert (out / "rollouts.mp4").stat().st_size > 1000
+    png = np.asarray(Image.open(out / "rollouts.png").convert("RGB"))
+    assert png.shape == (2 * 20, 2 * 20, 3)  # 4 tiles of 16 px + 2 px frames, 2 x 2
+    tiles = [
+        png[r * 20 + 2 : r * 20 + 18, c * 20 + 2 : c * 20 + 18] for r in (0, 1) for c in (0, 1)
+    ]
+    for i in range(4):
+        for j in range(i):
+            assert not np.array_equal(tiles[i], tiles[j]), (i, j)
 
 
 @pytest.mark.slow
@@ -76,14 +91,16 @@ def test_evaluate_a_saved_gam_policy(tmp_path):
         t5=tiny.write_t5(tmp_path / "t5"), tokenizer="bytes", bundle_t5=True,
     )  # fmt: skip
     out = tmp_path / "eval"
-    args = ["--suite", "lift_can", "--episodes", "2", "--num-envs", "2", "--chunk", "4"]
-    args += ["--image-size", str(tiny.S), "--video-envs", "0", "--out", str(out)]
+    # --image-size and --chunk left out: the policy's own (28 px, 4) are used.
+    args = ["--suite", "lift_can", "--episodes", "2", "--num-envs", "8"]
+    args += ["--video-envs", "0", "--out", str(out)]
     cmd = [sys.executable, str(ROOT / "launch/evaluate.py"), str(policy_dir), *args]
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1500, env=env, cwd=ROOT)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     report = json.loads((out / "report.json").read_text())
     assert report["episodes"] == 2 and report["checkpoint"] == str(policy_dir)
+    assert (report["num_envs"], report["image_size"], report["chunk"]) == (2, tiny.S, 4)
     assert 0 < report["per_task"]["lift_can"]["mean_length"] <= tasks.TASKS["lift_can"].max_steps
     # A policy that sees other image sizes is refused with the size to use.
     bad = subprocess.run(
