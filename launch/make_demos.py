@@ -20,29 +20,30 @@ import time
 
 @dataclasses.dataclass(frozen=True)
 class Args:
-    """Demonstration generation.
-
-    out: data directory (TFDS ``data_dir``).
-    name: dataset name (``gam_sim`` or ``gam_sim_<suffix>`` to be read as that family).
-    suite: suite name or comma-separated task names.
-    episodes: attempts per task (failed attempts are not written).
-    num_envs: worlds simulated together.
-    image_size: camera resolution (224 for training data).
-    robot: ``robosuite`` (default) or ``menagerie``.
-    seed: base seed (episode i uses (seed, i)).
-    overwrite: delete an existing dataset first.
-    """
+    """Writes scripted-expert demonstrations as RLDS."""
 
     out: str = "~/tensorflow_datasets"
+    """Data directory (TFDS ``data_dir``)."""
     name: str = "gam_sim"
+    """Dataset name (``gam_sim`` or ``gam_sim_<suffix>`` to be read as that family)."""
     suite: str = "all"
+    """Suite name or comma-separated task names."""
     episodes: int = 50
+    """Attempts per task (failed attempts are not written)."""
     num_envs: int = 16
+    """Worlds simulated together."""
     image_size: int = 224
+    """Camera resolution (224 for training data)."""
     robot: str = "robosuite"
+    """``robosuite`` (default) or ``menagerie``."""
     seed: int = 0
+    """Base seed (episode i uses (seed, i))."""
     overwrite: bool = False
+    """Delete an existing dataset first."""
     chunk: int = 8
+    """Control steps the experts run per jitted call."""
+    verbose: bool = False
+    """Show Warp's messages (one line per kernel module loaded)."""
 
 
 def main(args: Args) -> int:
@@ -52,6 +53,7 @@ def main(args: Args) -> int:
     from gam_jax.sim import demos, tasks
     from gam_jax.sim.env import BatchedEnv, EnvConfig, SceneConfig
     from gam_jax.sim.evaluator import environment_info, write_json
+    from gam_jax.utils.cli import user_errors
 
     if not (args.name == "gam_sim" or args.name.startswith("gam_sim_")):
         print(
@@ -59,24 +61,20 @@ def main(args: Args) -> int:
             "will not recognise it as the gam_sim family",
             file=sys.stderr,
         )
-    names = tasks.resolve_suite(args.suite)
-    cfg = EnvConfig(scene=SceneConfig(robot=args.robot), image_size=args.image_size, depth=True)
-    root = os.path.expanduser(args.out)
-    attempts = {n: 0 for n in names}
-    wins = {n: 0 for n in names}
-    t0 = time.time()
-    plan = list(names) * args.episodes
-    try:
+    with user_errors():  # bad names, an existing dataset: one line, exit 2
+        names = tasks.resolve_suite(args.suite)
+        cfg = EnvConfig(scene=SceneConfig(robot=args.robot), image_size=args.image_size, depth=True)
         writer = RLDSWriter(
-            root,
+            os.path.expanduser(args.out),
             args.name,
             image_size=args.image_size,
             overwrite=args.overwrite,
             description="gam_jax MJX scripted-expert demonstrations",
         )
-    except FileExistsError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
+    attempts = {n: 0 for n in names}
+    wins = {n: 0 for n in names}
+    t0 = time.time()
+    plan = list(names) * args.episodes
     env = BatchedEnv(cfg, num_envs=args.num_envs, render=True)  # after the writer: fail fast
     with writer as w:
         bar = tqdm(total=len(plan), desc="expert episodes", unit="ep")
@@ -114,4 +112,4 @@ def main(args: Args) -> int:
 if __name__ == "__main__":
     from gam_jax.sim import cli
 
-    cli.run(main, Args)
+    cli.run(main, Args, description=__doc__)
