@@ -18,14 +18,26 @@ from gam_jax.train.config import TrainConfig
 
 
 class SyntheticLoader:
-    """Random model-stage batches (with text instructions), a pure function of the step."""
+    """Random model-stage batches with text instructions, a pure function of the step.
+
+    Every process draws the same global batch and keeps its own rows, so a run gives the
+    same batches on any number of processes (the multi-process test relies on it).
+    """
 
     INSTRUCTIONS = (b"pick up the red cube", b"open the drawer", b"put the can on the plate")
 
-    def __init__(self, cfg: TrainConfig, batch_size: int, process_index: int = 0, step: int = 0):
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        batch_size: int,
+        process_index: int = 0,
+        step: int = 0,
+        process_count: int = 1,
+    ):
         self.cfg = cfg
         self.batch_size = batch_size
         self.process_index = process_index
+        self.process_count = process_count
         self.step = step
         self.names = ["synthetic"]
 
@@ -33,18 +45,18 @@ class SyntheticLoader:
         return self
 
     def __next__(self) -> dict:
-        seed = (self.cfg.seed * 1_000_003 + self.step) * 131 + self.process_index
-        b = random_batch(self.cfg.model, self.batch_size, seed=seed)
+        seed = self.cfg.seed * 1_000_003 + self.step
+        n = self.batch_size * self.process_count
+        b = random_batch(self.cfg.model, n, seed=seed)
         b.pop("language_emb", None)
         b.pop("language_mask", None)
-        rng = np.random.default_rng(seed)
-        pick = rng.integers(0, len(self.INSTRUCTIONS), self.batch_size)
+        pick = np.random.default_rng(seed).integers(0, len(self.INSTRUCTIONS), n)
         b["language"] = np.array([self.INSTRUCTIONS[i] for i in pick], dtype=object)
+        rows = slice(
+            self.process_index * self.batch_size, (self.process_index + 1) * self.batch_size
+        )
         self.step += 1
-        return b
-
-    def stats(self) -> dict:
-        return {}
+        return {k: v[rows] for k, v in b.items()}
 
 
 def process_batch_size(cfg: TrainConfig, process_count: int) -> int:
@@ -67,7 +79,7 @@ def make_loader(
     """The loader positioned for a (re)start at ``step`` (exact mode: restore it after)."""
     bs = process_batch_size(cfg, process_count)
     if cfg.source == "synthetic":
-        return SyntheticLoader(cfg, bs, process_index, step)
+        return SyntheticLoader(cfg, bs, process_index, step, process_count)
     from gam_jax.data.loader import Loader, loader_for_step
     from gam_jax.data.pipeline import build
 

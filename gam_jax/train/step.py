@@ -14,27 +14,40 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from gam_jax.batch import FIELDS, MODEL_FIELDS
+from gam_jax.batch import FIELDS, MODEL_FIELDS, OPTIONAL
 from gam_jax.models.gam import GAM, GAMConfig
+from gam_jax.nn import sharding as nn_sharding
+from gam_jax.train.sharding import BATCH_AXES
 from gam_jax.train.state import TrainState, merge
 
 MODEL_KEYS = frozenset(FIELDS) | frozenset(MODEL_FIELDS)
 
 
-def model_batch(batch: Mapping) -> dict:
-    """The keys of a batch the model reads (drops host-only and bookkeeping keys)."""
-    return {k: v for k, v in batch.items() if k in MODEL_KEYS}
+def model_batch(batch: Mapping, model_config: GAMConfig | None = None) -> dict:
+    """The keys of a batch the model reads (drops host-only and bookkeeping keys, and the
+    depth keys when the model's depth loss is off)."""
+    keys = MODEL_KEYS
+    if model_config is not None and model_config.loss.lambda_depth == 0:
+        keys = keys - OPTIONAL
+    return {k: v for k, v in batch.items() if k in keys}
 
 
-def make_step(model_config: GAMConfig, optimizer: optax.GradientTransformation):
-    """``step(state, batch) -> (state, metrics)``; batch in the model stage layout."""
+def make_step(model_config: GAMConfig, optimizer: optax.GradientTransformation, mesh=None):
+    """``step(state, batch) -> (state, metrics)``; batch in the model stage layout.
+
+    With ``mesh``, activations at block boundaries are constrained to be sharded over
+    every device along their batch dimension (:mod:`gam_jax.nn.sharding`).
+    """
     model = GAM(model_config)
 
     def step(state: TrainState, batch: Mapping) -> tuple[TrainState, dict]:
         key, sub = jax.random.split(jax.random.wrap_key_data(state.rng))
 
         def loss_fn(trainable):
-            return model.loss(merge(trainable, state.frozen), batch, sub)
+            if mesh is None:
+                return model.loss(merge(trainable, state.frozen), batch, sub)
+            with nn_sharding.batch_axes(mesh, BATCH_AXES):
+                return model.loss(merge(trainable, state.frozen), batch, sub)
 
         (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
         grad_norm = optax.global_norm(grads)
