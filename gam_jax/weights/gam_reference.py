@@ -27,13 +27,13 @@ starts a GAM from it (through :func:`gam_jax.weights.da3.load_da3`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from gam_jax.models.da3 import get_config as get_da3_config
@@ -45,6 +45,7 @@ from gam_jax.models.gam.config import (
 )
 from gam_jax.normalization import NormStats
 from gam_jax.weights import da3 as da3_weights
+from gam_jax.weights import placement
 from gam_jax.weights import t5 as t5_weights
 from gam_jax.weights.io import _load_pickle, strip_prefixes, to_numpy
 
@@ -53,6 +54,8 @@ _log = logging.getLogger(__name__)
 _LINEAR, _VEC = "linear", "vec"
 _DA3_PREFIX = "da3_model.model."
 DEFAULT_STATS_KEY = "__default__"
+# Where the reference keeps the DA3 weights its encoder loads at construction.
+DEFAULT_DA3_CKPT = "checkpoints/track4world_da3.pth"
 EMA_KEYS = {
     "student_da3": "student_da3_ema",
     "future_predictor": "future_predictor_ema",
@@ -185,13 +188,15 @@ def _set(tree: dict, path, value) -> None:
     tree[path[-1]] = value
 
 
-def _convert(sd: Mapping[str, np.ndarray], table, shapes, where: str, ignored=()) -> dict:
+def _convert(
+    sd: Mapping[str, np.ndarray], table, shapes, where: str, ignored=(), shardings=None
+) -> dict:
     sd = strip_prefixes(dict(sd))
     expected = {k for k, _, _ in table}
     missing = sorted(k for k in expected if k not in sd)
     unexpected = sorted(k for k in sd if k not in expected and not k.startswith(ignored))
     bad = []
-    out: dict = {}
+    host: dict = {}
     for key, path, kind in table:
         if key not in sd:
             continue
@@ -201,7 +206,7 @@ def _convert(sd: Mapping[str, np.ndarray], table, shapes, where: str, ignored=()
         if a.shape != tuple(want):
             bad.append(f"{key}: {tuple(np.shape(sd[key]))} (as ours {a.shape}), want {tuple(want)}")
             continue
-        _set(out, path, jnp.asarray(a))
+        host[path] = a
     problems = []
     if missing:
         problems.append(f"missing keys {missing[:10]}{' ...' if len(missing) > 10 else ''}")
@@ -213,11 +218,21 @@ def _convert(sd: Mapping[str, np.ndarray], table, shapes, where: str, ignored=()
         problems.append("mis-shaped: " + "; ".join(bad[:10]))
     if problems:
         raise ValueError(f"{where} does not match the config: " + " | ".join(problems))
+    target = placement.lookup(shardings, ("/".join(p) for p in host), where)
+    out: dict = {}
+    for path, a in host.items():
+        key = "/".join(path)
+        _set(out, path, placement.put(a, None if target is None else target[key], key, where))
     return out
 
 
-def predictor_params(sd: Mapping[str, Any], config: GAMConfig, where="future_predictor") -> dict:
-    """Reference ``future_predictor`` state dict -> ``params["predictor"]`` (strict)."""
+def predictor_params(
+    sd: Mapping[str, Any], config: GAMConfig, where="future_predictor", shardings=None
+) -> dict:
+    """Reference ``future_predictor`` state dict -> ``params["predictor"]`` (strict).
+
+    ``shardings``: each param's target sharding (:mod:`gam_jax.weights.placement`).
+    """
     from gam_jax.models.gam import GAM
 
     shapes = GAM(config).head_param_shapes()["predictor"]
@@ -226,26 +241,30 @@ def predictor_params(sd: Mapping[str, Any], config: GAMConfig, where="future_pre
         raise ValueError(
             f"{where}: BatchNorm input projection (input_proj_norm='bn') is unsupported"
         )
-    return _convert(sd, predictor_key_map(config), shapes, where, _IGNORED_PREDICTOR)
+    return _convert(sd, predictor_key_map(config), shapes, where, _IGNORED_PREDICTOR, shardings)
 
 
-def action_head_params(sd: Mapping[str, Any], config: GAMConfig, where="action_head") -> dict:
+def action_head_params(
+    sd: Mapping[str, Any], config: GAMConfig, where="action_head", shardings=None
+) -> dict:
     """Reference ``action_head`` state dict -> ``params["action_head"]`` (strict)."""
     from gam_jax.models.gam import GAM
 
     shapes = GAM(config).head_param_shapes()["action_head"]
     sd = {k: to_numpy(v, k) for k, v in sd.items()}
-    return _convert(sd, action_head_key_map(config), shapes, where)
+    return _convert(sd, action_head_key_map(config), shapes, where, shardings=shardings)
 
 
-def da3_params(sd: Mapping[str, Any], config: GAMConfig, where="student_da3") -> dict:
+def da3_params(
+    sd: Mapping[str, Any], config: GAMConfig, where="student_da3", shardings=None
+) -> dict:
     """Reference ``student_da3`` state dict (or a bare DA3 one) -> ``params["da3"]``."""
     sd = strip_prefixes({k: to_numpy(v, k) for k, v in sd.items()})
     if any(k.startswith(_DA3_PREFIX) for k in sd):
         sd = {k[len(_DA3_PREFIX) :]: v for k, v in sd.items() if k.startswith(_DA3_PREFIX)}
     else:
         sd, _ = da3_weights.normalize_keys(sd)
-    return da3_weights.params_from_state_dict(sd, config.backbone, where=where)
+    return da3_weights.params_from_state_dict(sd, config.backbone, where=where, shardings=shardings)
 
 
 def _export(params: Mapping, table) -> dict[str, np.ndarray]:
@@ -274,6 +293,25 @@ def _get(d: Mapping, path: str, default=None):
             return default
         cur = cur[p]
     return cur
+
+
+def _trainable_from(value: Any, backbone) -> int | None:
+    """GAMConfig.freeze_blocks_before for the reference's ``freeze_blocks_before``.
+
+    The reference freezes blocks ``< value`` (default alt_start). Blocks up to the split
+    run under ``no_grad`` there, so any value <= alt_start trains the same blocks as
+    alt_start (our None); a value past the last block freezes them all.
+    """
+    if value is None:
+        return None
+    value, first = int(value), backbone.default_split + 1
+    if value < first:
+        _log.info(
+            "reference freeze_blocks_before=%d < alt_start=%d: blocks before the split get "
+            "no gradient in the reference either; training blocks %d.. as it does",
+            value, first, first,
+        )  # fmt: skip
+    return None if value <= first else min(value, backbone.depth)
 
 
 def config_from_reference(cfg: Mapping[str, Any], **overrides) -> GAMConfig:
@@ -312,10 +350,10 @@ def config_from_reference(cfg: Mapping[str, Any], **overrides) -> GAMConfig:
         raise ValueError("reference config: action_head.pool_mode 'concat' is unsupported")
     da3_ft = _get(cfg, "da3_finetune", {}) or {}
     stage1 = _get(cfg, "stage_1", {}) or {}
+    # The reference always splits at alt_start - 1 (DA3GiantEncoder.shallow_target_layer)
+    # and resumes at alt_start; freeze_blocks_before only chooses the trained blocks.
     backbone = get_da3_config(str(stage1.get("model_name", "da3-giant")))
-    freeze = da3_ft.get("freeze_blocks_before")
-    if freeze is not None and int(freeze) - 1 != backbone.default_split:
-        backbone = backbone.replace(split_layer=int(freeze) - 1)
+    freeze = _trainable_from(da3_ft.get("freeze_blocks_before"), backbone)
     width = int(pred.get("d_model", 1024))
     chunk = int(head.get("chunk_size", _get(cfg, "dataset.chunk_size", 8)))
     h_choices = pred.get("H_choices") or [1]
@@ -343,6 +381,7 @@ def config_from_reference(cfg: Mapping[str, Any], **overrides) -> GAMConfig:
         action_dim=int(head.get("n_dims", 7)),
         proprio_dim=int(_get(cfg, "proprioception.proprio_dim", 7)),
         deep_causal_mask=bool(pred.get("deep_temporal_causal_mask", False)),
+        freeze_blocks_before=freeze,
         predictor=PredictorConfig(
             width=width,
             depth=int(pred.get("depth", 12)),
@@ -377,19 +416,53 @@ def config_from_reference(cfg: Mapping[str, Any], **overrides) -> GAMConfig:
     return config.replace(**overrides) if overrides else config
 
 
-def config_to_reference(config: GAMConfig) -> dict[str, Any]:
-    """The reference config keys :func:`config_from_reference` reads, for ``config``."""
-    p, h, lc = config.predictor, config.action_head, config.loss
+def config_to_reference(
+    config: GAMConfig,
+    *,
+    t5_model: str | Path = t5_weights.PAPER_HUB_ID,
+    da3_ckpt_path: str | Path = DEFAULT_DA3_CKPT,
+) -> dict[str, Any]:
+    """The reference training config for ``config``: what its scripts read to build modules.
+
+    Covers the keys :func:`config_from_reference` reads and those the reference
+    ``train_robot.py`` / ``eval_libero_unified.py`` read to construct the DA3 encoder,
+    the action head, the future predictor and the T5 text encoder (and the consistency
+    checks they run between them: window length, chunk, views, image size).
+
+    Args:
+      t5_model: the T5 the policy was trained with (hub id or local directory), written
+        as ``predictor.t5_model`` (the reference's ``T5EncoderModel.from_pretrained``).
+      da3_ckpt_path: ``stage_1.ckpt_path``, the DA3 weights file the reference encoder
+        loads while it is constructed (before ``student_da3`` overwrites them); its
+        default is where the reference keeps Track4World's file. Teacher depth comes
+        from it too, so name the DA3 that training started from.
+    """
+    b, p, h, lc = config.backbone, config.predictor, config.action_head, config.loss
+    if config.split_layer != b.alt_start - 1:
+        raise ValueError(
+            f"config_to_reference: split_layer={config.split_layer} cannot be written; the "
+            f"reference always splits {b.name} at alt_start - 1 = {b.alt_start - 1}"
+        )
+    # A window of history + 1 frames: H context steps plus the next frame of the last.
+    frames = config.history + 1
     return {
-        "stage_1": {"model_name": config.backbone.name, "encoder_input_size": config.image_size},
+        "stage_1": {
+            "backbone_type": "da3",
+            "model_name": b.name,
+            "ckpt_path": str(da3_ckpt_path),
+            "encoder_input_size": config.image_size,
+            "normalization_stat_path": None,
+        },
         "da3_finetune": {
             "enabled": True,
-            "freeze_blocks_before": config.split_layer + 1,
+            "freeze_blocks_before": config.trainable_from,
             "n_views": config.views,
-            "n_action_steps": config.chunk,
+            "n_action_steps": frames,
+            "use_temporal_embed": False,
         },
         "action_head": {
             "type": "mlp_resnet",
+            "input_dim": b.width,
             "hidden_dim": config.action_head_hidden,
             "n_dims": config.action_dim,
             "chunk_size": config.chunk,
@@ -405,11 +478,14 @@ def config_to_reference(config: GAMConfig) -> dict[str, Any]:
             "depth": p.depth,
             "num_heads": p.heads,
             "ffn_ratio": p.ffn_hidden / p.width,
+            "dropout": 0.0,
+            "num_patches_per_view": config.grid * config.grid,
+            "input_proj_norm": "ln",
             "use_language": p.use_language,
             "language_dim": p.language_dim,
             "language_len": p.language_len,
             "language_encoder_type": "t5",
-            "t5_model": t5_weights.PAPER_HUB_ID,
+            "t5_model": str(t5_model),
             "condition_mode": "concat" if p.language_mode == "prefix" else "cross_attn",
             "num_register_tokens": 0,
             "deep_temporal_causal_mask": config.deep_causal_mask,
@@ -432,7 +508,14 @@ def config_to_reference(config: GAMConfig) -> dict[str, Any]:
             "prev_action_mask_rate": lc.prev_action_drop,
             "prev_action_mask_include_t0": lc.prev_action_drop_first,
         },
-        "dataset": {"chunk_size": config.chunk, "n_views": config.views},
+        "dataset": {
+            "chunk_size": config.chunk,
+            "n_views": config.views,
+            "future_steps": frames - 1,
+            "include_current_action": True,
+            "image_size": [config.image_size, config.image_size],
+            "proprio_dim": config.proprio_dim,
+        },
     }
 
 
@@ -530,6 +613,7 @@ def load_checkpoint(
     use_ema: bool = False,
     stats_key: str | None = None,
     allow_pickle: bool = False,
+    shardings: placement.Shardings = None,
     **config_overrides,
 ) -> ReferenceCheckpoint:
     """Reads a reference training checkpoint (path or the loaded dict).
@@ -539,6 +623,9 @@ def load_checkpoint(
       use_ema: take the EMA tensors (``*_ema`` entries) where the checkpoint has them.
       stats_key: dataset key of the normalisers; None = their ``default_key``.
       allow_pickle: allow ``torch.load`` to run pickle code (trusted files only).
+      shardings: where each param goes, for the whole ``{"da3", "predictor",
+        "action_head"}`` tree (see :mod:`gam_jax.weights.placement`); None: the default
+        device.
       config_overrides: GAMConfig fields replacing those derived from the checkpoint.
     """
     ckpt = _read(source, allow_pickle)
@@ -551,12 +638,15 @@ def load_checkpoint(
     parts = {}
     for part in ("student_da3", "future_predictor", "action_head"):
         parts[part] = _with_ema(ckpt, part, where) if use_ema else ckpt[part]
+    sub = functools.partial(placement.subtree, shardings)
     params = {
-        "da3": da3_params(parts["student_da3"], config, f"{where}: student_da3"),
+        "da3": da3_params(parts["student_da3"], config, f"{where}: student_da3", sub("da3")),
         "predictor": predictor_params(
-            parts["future_predictor"], config, f"{where}: future_predictor"
+            parts["future_predictor"], config, f"{where}: future_predictor", sub("predictor")
         ),
-        "action_head": action_head_params(parts["action_head"], config, f"{where}: action_head"),
+        "action_head": action_head_params(
+            parts["action_head"], config, f"{where}: action_head", sub("action_head")
+        ),
     }
     act, key, keys = stats_from_reference(ckpt["action_normalizer"], stats_key, config.action_dim)
     prop, _, _ = stats_from_reference(
@@ -630,6 +720,8 @@ def to_checkpoint(
     extra_student_da3: Mapping[str, np.ndarray] | None = None,
     train_steps: int = 0,
     torch_tensors: bool = True,
+    t5_model: str | Path = t5_weights.PAPER_HUB_ID,
+    da3_ckpt_path: str | Path = DEFAULT_DA3_CKPT,
 ) -> dict[str, Any]:
     """Our params + stats -> a dict in the reference training-checkpoint layout.
 
@@ -639,7 +731,8 @@ def to_checkpoint(
     With ``ema_params`` the EMA entries are added (DA3: the trained blocks only).
     ``extra_student_da3`` (e.g. :attr:`ReferenceCheckpoint.extra_student_da3`) adds the
     DA3 camera encoder/decoder tensors gam_jax does not model, so the file also loads
-    strictly into the reference encoder.
+    strictly into the reference encoder. ``t5_model`` and ``da3_ckpt_path`` go into the
+    config (see :func:`config_to_reference`).
     """
 
     def tensors(sd):
@@ -679,15 +772,16 @@ def to_checkpoint(
         "wandb_run_id": None,
         "train_steps": int(train_steps),
         "epoch": 0,
-        "config": config_to_reference(config),
+        "config": config_to_reference(config, t5_model=t5_model, da3_ckpt_path=da3_ckpt_path),
     }
     if ema_params is not None:
+        # The reference EMA tracks the DA3 blocks that train (requires_grad).
         student = _student_state_dict(ema_params, config)
         prefix = _DA3_PREFIX + "backbone.pretrained.blocks."
         blocks = {
             k: v
             for k, v in student.items()
-            if k.startswith(prefix) and int(k[len(prefix) :].split(".")[0]) > config.split_layer
+            if k.startswith(prefix) and int(k[len(prefix) :].split(".")[0]) >= config.trainable_from
         }
         ckpt.update(
             {

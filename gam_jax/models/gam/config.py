@@ -18,6 +18,7 @@ from typing import Literal
 
 from gam_jax.models.da3.config import DA3Config
 from gam_jax.models.da3.config import get_config as get_da3_config
+from gam_jax.models.da3.remat import RematPolicy, normalize_remat
 from gam_jax.nn.attention import IMPLEMENTATIONS
 
 LanguageMode = Literal["prefix", "cross_attn"]
@@ -73,6 +74,8 @@ class PredictorConfig:
       in_proj_eps: LayerNorm epsilon of the input projection.
       attn_impl: ``"xla"`` or ``"cudnn"`` for gam_jax.nn.attention.
       dtype: compute dtype (norm statistics and softmax stay float32).
+      remat: ``jax.checkpoint`` policy of each block in training: ``"none"``,
+        ``"dots_saveable"`` or ``"full"`` (see gam_jax.models.da3.remat).
     """
 
     width: int = 1024
@@ -91,8 +94,10 @@ class PredictorConfig:
     in_proj_eps: float = 1e-6
     attn_impl: Literal["xla", "cudnn"] = "xla"
     dtype: str = "float32"
+    remat: RematPolicy = "none"
 
     def __post_init__(self):
+        object.__setattr__(self, "remat", normalize_remat(self.remat, "PredictorConfig.remat"))
         _positive(self, "width", "depth", "heads", "ffn_hidden", "language_len", "language_dim")
         if self.width % self.heads:
             raise ValueError(f"PredictorConfig.heads={self.heads} must divide width={self.width}")
@@ -248,6 +253,12 @@ class GAMConfig:
         slots of steps <= t (reference ``deep_temporal_causal_mask``).
       train_backbone_extras: also train the backbone's camera token and final norm (the
         reference freezes everything of the backbone but the blocks after the split).
+      freeze_blocks_before: DA3 blocks with a lower index are frozen, the rest train
+        (reference ``da3_finetune.freeze_blocks_before``); None = ``split_layer + 1``,
+        every block after the split trains. It moves only the trainable boundary, never
+        the split. In ``(split_layer, backbone.depth]``: blocks up to the split run under
+        ``stop_gradient`` (as in the reference), so they cannot train; ``depth`` freezes
+        every block.
       predictor, action_head, loss: sub-configs.
     """
 
@@ -261,6 +272,7 @@ class GAMConfig:
     proprio_dim: int = 7
     deep_causal_mask: bool = True
     train_backbone_extras: bool = False
+    freeze_blocks_before: int | None = None
     predictor: PredictorConfig = dataclasses.field(default_factory=PredictorConfig)
     action_head: ActionHeadConfig = dataclasses.field(default_factory=ActionHeadConfig)
     loss: LossConfig = dataclasses.field(default_factory=LossConfig)
@@ -284,10 +296,23 @@ class GAMConfig:
                 f"out layer {self.backbone.out_layers[0]} (L_s < m_1) so predicted tokens "
                 "reach the depth head"
             )
+        fb, depth = self.freeze_blocks_before, self.backbone.depth
+        if fb is not None and (not isinstance(fb, int) or not split < fb <= depth):
+            raise ValueError(
+                f"GAMConfig.freeze_blocks_before={fb!r} must be an int in "
+                f"(split_layer={split}, backbone.depth={depth}] or None (= split_layer + 1): "
+                "blocks up to the split run without gradient and cannot train"
+            )
 
     @property
     def split_layer(self) -> int:
         return self.backbone.default_split
+
+    @property
+    def trainable_from(self) -> int:
+        """The first trained DA3 block: ``freeze_blocks_before`` or ``split_layer + 1``."""
+        fb = self.freeze_blocks_before
+        return self.split_layer + 1 if fb is None else fb
 
     @property
     def grid(self) -> int:

@@ -1,11 +1,12 @@
 """Which GAM params train, and with which learning rate.
 
-Frozen (reference ``freeze_blocks_before(L_s + 1)`` plus the frozen DPT head): the DA3
-patch embedding, cls token, position embedding, blocks ``0 .. L_s`` and the whole depth
-head; also the camera token and the backbone's final norm unless
+Frozen (reference ``freeze_blocks_before(F)`` plus the frozen DPT head), with
+``F = config.trainable_from`` (``config.freeze_blocks_before``, default ``L_s + 1``): the
+DA3 patch embedding, cls token, position embedding, blocks ``0 .. F - 1`` and the whole
+depth head; also the camera token and the backbone's final norm unless
 ``config.train_backbone_extras`` (the reference freezes every backbone parameter that is
-not in a block after the split). Trainable: DA3 blocks ``L_s + 1 ..``, the predictor and
-the action head.
+not a block from ``F`` on). Trainable: DA3 blocks ``F ..``, the predictor and the action
+head.
 
 Freezing is applied twice: :func:`stop_frozen` puts ``stop_gradient`` on frozen leaves
 inside the loss (their gradient is exactly zero), and :func:`trainable_mask` is the pytree
@@ -16,14 +17,12 @@ them (no weight decay drift either). :func:`lr_labels` gives the groups of spec 
 
 from __future__ import annotations
 
-import re
-
 import jax
 
+from gam_jax.models.da3.scan import blocks_of, scan_segments
 from gam_jax.models.gam.config import GAMConfig
 
 BACKBONE, HEAD, FROZEN = "backbone", "head", "frozen"
-_BLOCK = re.compile(r"blocks_(\d+)$")
 
 
 def _label(path, config: GAMConfig) -> str:
@@ -36,8 +35,16 @@ def _label(path, config: GAMConfig) -> str:
     if keys[1] == "head":
         return FROZEN
     name = keys[2]
-    if m := _BLOCK.match(name):
-        return BACKBONE if int(m.group(1)) > config.split_layer else FROZEN
+    if (blocks := blocks_of(name)) is not None:  # blocks_{i} or a scan stack
+        start = config.trainable_from
+        if blocks.start < start < blocks.stop:
+            starts = [s.start for s in scan_segments(config.backbone)]
+            raise ValueError(
+                f"da3/backbone/{name} stacks blocks {blocks.start}..{blocks.stop - 1} but "
+                f"training starts at block {start} inside it; with backbone.scan choose "
+                f"freeze_blocks_before among the stack starts {starts}"
+            )
+        return BACKBONE if blocks.start >= start else FROZEN
     if name in ("camera_token", "norm") and config.train_backbone_extras:
         return BACKBONE
     return FROZEN
