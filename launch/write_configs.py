@@ -23,6 +23,7 @@ def presets() -> dict[str, object]:
     from gam_jax.models import da3, gam
     from gam_jax.sim.env import EnvConfig
     from gam_jax.sim.evaluator import EvalConfig
+    from gam_jax.train import config as train_config
 
     out: dict[str, object] = {}
     for name in gam.CONFIG_NAMES:
@@ -32,6 +33,8 @@ def presets() -> dict[str, object]:
     out["data/pretrain.json"] = DataConfig()
     out["sim/env.json"] = EnvConfig()
     out["sim/eval.json"] = EvalConfig()
+    for name in train_config.PRESET_NAMES:
+        out[f"train/{name}.json"] = train_config.get_config(name)
     return out
 
 
