@@ -25,10 +25,10 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from gam_jax.models.da3 import DA3, DA3Config, get_config
+from gam_jax.weights import placement
 from gam_jax.weights.io import StateDict, read_state_dict, strip_prefixes
 
 _log = logging.getLogger(__name__)
@@ -220,6 +220,7 @@ def params_from_state_dict(
     strict: bool = True,
     where: str = "state dict",
     progress: bool = False,
+    shardings: placement.Shardings = None,
 ) -> dict:
     """Converts a net-level state dict (see :func:`normalize_keys`) into DA3 params.
 
@@ -228,6 +229,9 @@ def params_from_state_dict(
       strict: raise on any missing, unexpected or mis-shaped key; with False, missing
         tensors keep random init values (logged) and unexpected ones are dropped.
       progress: show a tqdm bar over the tensors (giant has ~600).
+      shardings: target sharding of each param (:mod:`gam_jax.weights.placement`; keys
+        like ``"backbone/blocks_0/attn/qkv/kernel"``): each tensor is converted on the
+        host and placed shard by shard. None: the default device.
 
     Returns:
       ``{"backbone": ..., "head": ...}`` in ``config.param_dtype`` / ``head_dtype``.
@@ -284,6 +288,7 @@ def params_from_state_dict(
     if skipped:
         _log.info("DA3 import from %s skipped groups %s", where, dict(skipped))
 
+    target = placement.lookup(shardings, ("/".join(e.path) for e in entries), where)
     fallback = DA3(config).init(jax.random.key(0)) if missing else None
     params: dict = {}
     if progress:
@@ -291,12 +296,13 @@ def params_from_state_dict(
 
         entries = tqdm(entries, desc="converting DA3 tensors", unit="tensor")
     for e in entries:
-        leaf = _leaf(shapes, e.path)
+        leaf, key = _leaf(shapes, e.path), "/".join(e.path)
         if e.key in sd:
-            value = jnp.asarray(_to_flax(e.kind, np.asarray(sd[e.key])), leaf.dtype)
+            host = _to_flax(e.kind, np.asarray(sd[e.key])).astype(leaf.dtype, copy=False)
         else:
-            value = _leaf(fallback, e.path)
-        _set(params, e.path, value)
+            host = np.asarray(_leaf(fallback, e.path))
+        sharding = None if target is None else target[key]
+        _set(params, e.path, placement.put(host, sharding, key, where))
     return params
 
 
@@ -320,6 +326,7 @@ def load_da3(
     strict: bool = True,
     allow_pickle: bool = False,
     progress: bool = False,
+    shardings: placement.Shardings = None,
     **overrides,
 ) -> tuple[dict, str]:
     """Loads DA3 weights from a file, directory, in-memory state dict or hub id.
@@ -334,6 +341,7 @@ def load_da3(
       strict: see :func:`params_from_state_dict`.
       allow_pickle: allow ``torch.load`` to run pickle code (trusted files only).
       progress: tqdm bar over the tensors.
+      shardings: each param's target sharding (see :func:`params_from_state_dict`).
       overrides: DA3Config fields, e.g. ``param_dtype="bfloat16"``.
 
     Returns:
@@ -353,7 +361,7 @@ def load_da3(
     if cfg.name in ("da3-small", "da3-base", "da3-large", "da3-giant") and cfg.name != name:
         raise ValueError(f"{where} holds a {name} network, but config {cfg.name!r} was asked")
     params = params_from_state_dict(
-        sd, cfg, ignore=ignore, strict=strict, where=where, progress=progress
+        sd, cfg, ignore=ignore, strict=strict, where=where, progress=progress, shardings=shardings
     )
     return params, name
 

@@ -67,17 +67,55 @@ def unwrap(obj: Any, where: str) -> Mapping[str, Any]:
     return obj
 
 
+_REFETCH = "fetch or copy the file again (an interrupted download, copy or save leaves this)"
+
+
+def _pickle_damage(path: Path, err: BaseException) -> str | None:
+    """Why ``path`` cannot be a complete PyTorch checkpoint, or None if it looks whole."""
+    import zipfile
+
+    with open(path, "rb") as f:
+        magic = f.read(4)
+    if magic == b"PK\x03\x04":  # torch.save's default zip container
+        try:
+            with zipfile.ZipFile(path) as z:
+                bad = z.testzip()
+        except (zipfile.BadZipFile, OSError, EOFError) as e:
+            return f"its zip archive is cut off or damaged ({e})"
+        return None if bad is None else f"zip record {bad!r} fails its CRC check"
+    text = str(err)
+    if isinstance(err, EOFError) or "EOF" in text or "truncated" in text:
+        return "the pickle stream ends early"
+    return None
+
+
 def _load_pickle(path: Path, allow_pickle: bool) -> Any:
+    """``torch.load`` on CPU; damaged files and refused pickle code get clear errors."""
+    import pickle
+
     torch = _torch()
+    size = path.stat().st_size
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
+        return torch.load(path, map_location="cpu", weights_only=not allow_pickle)
     except Exception as e:
-        if not allow_pickle:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        cause = f"{type(e).__name__}: {first}"
+        damage = _pickle_damage(path, e)
+        if damage is not None:
             raise ValueError(
-                f"{path}: torch.load(weights_only=True) failed ({type(e).__name__}: {e}). "
-                "If you trust the file, pass allow_pickle=True to run its pickle code."
+                f"{path} ({size} bytes) is truncated or corrupt: {damage} [{cause}]. "
+                f"allow_pickle does not help; {_REFETCH}"
             ) from None
-        return torch.load(path, map_location="cpu", weights_only=False)
+        if isinstance(e, pickle.UnpicklingError) and not allow_pickle:
+            raise ValueError(
+                f"{path}: torch.load(weights_only=True) refused objects that are not "
+                f"tensors ({cause}). If you trust the file, pass allow_pickle=True to run "
+                "its pickle code."
+            ) from None
+        raise ValueError(
+            f"{path} ({size} bytes): torch.load failed [{cause}]; the file is not a "
+            "PyTorch checkpoint this torch can read, or it is damaged"
+        ) from e
 
 
 def _resolve_file(path: Path) -> Path:

@@ -16,10 +16,9 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from gam_jax.weights import safetensors_io
+from gam_jax.weights import placement, safetensors_io
 
 FORMAT = "gam_jax.params/1"
 CONFIG_FILE = "config.json"
@@ -67,8 +66,18 @@ def save_params(params: Mapping, path: str | Path, *, config: dict | None = None
     return path
 
 
-def load_params(path: str | Path) -> tuple[dict, dict | None]:
-    """Reads a file written by :func:`save_params`: (params as jax arrays, config or None)."""
+def load_params(
+    path: str | Path, *, shardings: placement.Shardings = None
+) -> tuple[dict, dict | None]:
+    """Reads a file written by :func:`save_params`: (params as jax arrays, config or None).
+
+    Args:
+      path: a ``.safetensors`` file or an orbax directory.
+      shardings: where each tensor goes (see :mod:`gam_jax.weights.placement`): a pytree
+        of ``jax.sharding.Sharding`` like the params, a callable ``key -> Sharding`` on
+        the ``/``-joined path, or one Sharding for all. Each tensor is read and placed
+        shard by shard, never gathered on one device. None: the default device.
+    """
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"params file not found: {path}")
@@ -80,12 +89,29 @@ def load_params(path: str | Path) -> tuple[dict, dict | None]:
                 f"{path}: not a gam_jax params file (metadata format {meta.get('format')!r}); "
                 "PyTorch checkpoints are read with gam_jax.weights.da3.load_da3"
             )
-        flat = {k: jnp.asarray(v) for k, v in safetensors_io.load(path).items()}
+        host = safetensors_io.load(path)  # memory-mapped: nothing read yet
+        where = str(path)
+        target = placement.lookup(shardings, host, where)
+        flat = {
+            k: placement.put(v, None if target is None else target[k], k, where)
+            for k, v in host.items()
+        }
         config = json.loads(meta["config"]) if "config" in meta else None
         return unflatten(flat), config
     import orbax.checkpoint as ocp
 
-    params = ocp.StandardCheckpointer().restore(path.absolute())
+    ckpt = ocp.StandardCheckpointer()
+    target = None
+    if shardings is not None:
+        # Restore into ShapeDtypeStructs carrying the shardings: orbax reads each
+        # device's shard directly.
+        tree = ckpt.metadata(path.absolute()).item_metadata
+        arrays = flatten(getattr(tree, "tree", tree))
+        found = placement.lookup(shardings, arrays, str(path))
+        target = unflatten(
+            {k: placement.abstract(m, found[k], k, str(path)) for k, m in arrays.items()}
+        )
+    params = ckpt.restore(path.absolute(), target)
     cfg_file = path / CONFIG_FILE
     config = json.loads(cfg_file.read_text()) if cfg_file.exists() else None
     return params, config
