@@ -16,7 +16,7 @@ pytest.importorskip("depth_anything_3")
 from gam_jax.export import export, load_export, manifest  # noqa: E402
 from gam_jax.export.source import read_checkpoint  # noqa: E402
 from gam_jax.weights import safetensors_io  # noqa: E402
-from tests.export.conftest import rel_err  # noqa: E402
+from tests.export.common import rel_err  # noqa: E402
 from tests.policy.tiny import ACTION_STATS, PROPRIO_STATS  # noqa: E402
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.export.conftest import TEXTS, N, language, observations, rel_err
+from tests.export.common import TEXTS, N, language, observations, rel_err, runtime_rollout
 
 torch = pytest.importorskip("torch")
 
@@ -22,16 +22,8 @@ from gam_jax.export.torch_runtime.predictor import Predictor, concat_kv  # noqa:
 FIXTURE = Path(__file__).parents[1] / "models" / "gam" / "data" / "reference_outputs.npz"
 
 
-def _run(policy, seed=0):
-    policy.reset(*language(TEXTS))
-    out = {"norm": [], "raw": [], "depth": [], "conf": []}
-    for obs in observations(seed):
-        out["raw"].append(policy.act(obs))
-        out["norm"].append(policy.last_actions_normalized)
-        d, c = policy.depth()
-        out["depth"].append(d)
-        out["conf"].append(c)
-    return {k: np.stack(v) for k, v in out.items()}
+def _run(policy):
+    return runtime_rollout(policy, observations(), language)
 
 
 @pytest.fixture(scope="module")
