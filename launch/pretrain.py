@@ -152,9 +152,4 @@ def main(argv: list[str] | None = None, default_preset: str = "demo") -> int:
 if __name__ == "__main__":
     from gam_jax.utils import cli
 
-    try:
-        code = main()
-    except cli.UserError as e:
-        print(f"error: {e}", file=sys.stderr)
-        code = cli.USER_ERROR_EXIT
-    sys.exit(code)
+    cli.run_main(main)
