@@ -10,10 +10,22 @@ inside the jitted function (never from Python loops over tokens):
   sees only language, step ``t`` sees language and all tokens of steps ``<= t``.
 * ``segment_ids``: block-diagonal attention, a query sees keys of its own segment.
 
-``implementation="cudnn"`` uses cuDNN's fused flash attention through
-``jax.nn.dot_product_attention``. When that path cannot run (no GPU, float32
-inputs, an unsupported head size) the call falls back to the XLA path and logs the
-reason once, so the same config runs on CPU tests and on GPU clusters.
+Implementations (docs/attention.md has the details and measurements):
+
+* ``"xla"``: dense einsum + float32 softmax. Holds the (B, heads, Tq, Tk) float32 logits
+  and probabilities, and saves them for the backward pass.
+* ``"chunked"``: exact flash-style attention in pure JAX (gam_jax.nn.attention_chunked):
+  no (Tq, Tk) array in the forward or the backward, masks built per tile from the ids.
+  For CPU and TPU, and for long sequences where cuDNN cannot run.
+* ``"cudnn"``: cuDNN's fused flash attention (gam_jax.nn.attention_cudnn), with odd
+  lengths padded where cuDNN needs it. Where cuDNN cannot run at all (no CUDA GPU,
+  float32, an unsupported head size, a failed probe) it logs the reason once (warning)
+  and takes the same path as ``"auto"`` would without cuDNN.
+* ``"auto"``: cuDNN where it can run; otherwise ``"chunked"`` when Tq * Tk is at least
+  :data:`CHUNKED_MIN_SCORES`, else ``"xla"`` (reason logged once at info level).
+
+The choice is made from static shapes and dtypes while tracing, never by catching a
+failure of the traced call. Every path gives zeros for a query that sees no key.
 """
 
 from __future__ import annotations
@@ -25,8 +37,14 @@ from typing import Literal
 import jax
 import jax.numpy as jnp
 
-Implementation = Literal["xla", "cudnn"]
-IMPLEMENTATIONS: tuple[str, ...] = ("xla", "cudnn")
+from gam_jax.nn import attention_cudnn
+from gam_jax.nn.attention_chunked import MaskSpec, chunked_attention
+
+Implementation = Literal["xla", "cudnn", "chunked", "auto"]
+IMPLEMENTATIONS: tuple[str, ...] = ("xla", "cudnn", "chunked", "auto")
+# Without cuDNN, "auto" (and "cudnn") use the chunked path from this many scores per head
+# (1024 x 1024): DA3's 2-view global attention (516^2) stays dense, GAM's 2141^2 does not.
+CHUNKED_MIN_SCORES = 1024 * 1024
 
 _log = logging.getLogger(__name__)
 
@@ -62,36 +80,99 @@ def segment_mask(q_segment_ids: jax.Array, kv_segment_ids: jax.Array) -> jax.Arr
     return k[:, None, None, :] == q[:, None, :, None]
 
 
-@functools.cache
-def _log_fallback(reason: str) -> None:
-    # Cached so a fallback inside a 40-block model logs once, not 40 times per trace.
-    _log.warning("attention: cuDNN path unavailable (%s); using the XLA path.", reason)
-
-
-def cudnn_unavailable_reason(q: jax.Array, k: jax.Array) -> str | None:
+def cudnn_unavailable_reason(q: jax.Array, k: jax.Array, v: jax.Array | None = None) -> str | None:
     """Why the cuDNN flash-attention path cannot run for these inputs, or None.
+
+    Static facts only (device, dtypes, head size); odd lengths are padded, not refused.
 
     Args:
       q: (B, Tq, heads, head_dim) query.
       k: (B, Tk, heads, head_dim) key.
+      v: optional (B, Tk, heads, head_dim) value (default: same dtype as k).
     """
-    backend = jax.default_backend()
-    if backend != "gpu":
-        return f"backend is {backend!r}, cuDNN needs a CUDA GPU"
-    try:
-        platform_version = jax.devices()[0].client.platform_version
-    except Exception:  # pragma: no cover - exotic runtimes
-        platform_version = ""
-    if "rocm" in platform_version.lower():
-        return "ROCm GPU, cuDNN is CUDA-only"
-    if q.dtype not in (jnp.bfloat16, jnp.float16):
-        return f"dtype is {q.dtype}, cuDNN flash attention needs bfloat16 or float16"
-    head_dim = q.shape[-1]
-    if head_dim % 8 or head_dim > 128:
-        return f"head_dim {head_dim} is not a multiple of 8 up to 128"
-    if k.dtype != q.dtype:
-        return f"query dtype {q.dtype} differs from key dtype {k.dtype}"
-    return None
+    dtypes = (q.dtype, k.dtype, k.dtype if v is None else v.dtype)
+    return attention_cudnn.unavailable_reason(dtypes, q.shape[-1])
+
+
+def choose_implementation(
+    q: jax.Array, k: jax.Array, implementation: str = "auto", *, masked: bool = True
+) -> tuple[str, str | None]:
+    """The path :func:`attention` takes: ("xla" | "cudnn" | "chunked", fallback reason).
+
+    Args:
+      q: (B, Tq, heads, d) query (an array or a jax.ShapeDtypeStruct).
+      k: (B, Tk, heads, d) key (ditto; v is assumed to share its dtype).
+      implementation: one of :data:`IMPLEMENTATIONS`.
+      masked: whether the call has a mask or bias (decides cuDNN's padding and probe).
+
+    The reason is None unless a requested cuDNN path was replaced.
+    """
+    if implementation in ("xla", "chunked"):
+        return implementation, None
+    tq, tk = q.shape[1], k.shape[1]
+    reason = cudnn_unavailable_reason(q, k)
+    if reason is None:
+        reason = attention_cudnn.probe_failure(jnp.dtype(q.dtype).name, q.shape[-1], tq, tk, masked)
+    if reason is None:
+        return "cudnn", None
+    return ("chunked" if tq * tk >= CHUNKED_MIN_SCORES else "xla"), reason
+
+
+@functools.cache
+def _log_fallback(requested: str, reason: str, used: str) -> None:
+    # Cached so a fallback inside a 40-block model logs once, not 40 times per trace.
+    # "auto" falling back is routine (CPU, TPU): info. An explicit "cudnn" request: warning.
+    level = logging.WARNING if requested == "cudnn" else logging.INFO
+    _log.log(level, "attention: cuDNN path unavailable (%s); using the %s path.", reason, used)
+
+
+def _pair(ids, name: str, b: int, tq: int, tk: int):
+    """ids (T,) | (B, T) | a (q, kv) pair -> (q ids (1|B, Tq), kv ids (1|B, Tk))."""
+    qs, ks = ids if isinstance(ids, tuple) else (ids, ids)
+    qs, ks = jnp.atleast_2d(jnp.asarray(qs)), jnp.atleast_2d(jnp.asarray(ks))
+    for x, t, side in ((qs, tq, "query"), (ks, tk, "key")):
+        if x.ndim != 2 or x.shape[0] not in (1, b) or x.shape[1] != t:
+            raise ValueError(
+                f"attention {name}: {side} ids have shape {tuple(x.shape)}, expected "
+                f"({t},) or ({b}, {t}) for {side} length {t}; pass a (q_ids, kv_ids) pair "
+                "when queries and keys differ"
+            )
+    return qs, ks
+
+
+def _mask_spec(mask, step_ids, segment_ids, q: jax.Array, k: jax.Array) -> MaskSpec:
+    b, tq, h, _ = q.shape
+    tk = k.shape[1]
+    dense = None
+    if mask is not None:
+        dense = jnp.asarray(mask).astype(bool)
+        if dense.ndim > 4:
+            raise ValueError(f"attention mask must have at most 4 dims, got {dense.shape}")
+        dense = dense.reshape((1,) * (4 - dense.ndim) + dense.shape)
+        for n, full, name in zip(
+            dense.shape, (b, h, tq, tk), ("B", "heads", "Tq", "Tk"), strict=True
+        ):
+            if n not in (1, full):
+                raise ValueError(
+                    f"attention mask shape {tuple(dense.shape)} does not broadcast to "
+                    f"(B, heads, Tq, Tk) = {(b, h, tq, tk)}: its {name} dim is {n}"
+                )
+    q_steps = kv_steps = q_seg = kv_seg = None
+    if step_ids is not None:
+        q_steps, kv_steps = _pair(step_ids, "step_ids", b, tq, tk)
+    if segment_ids is not None:
+        q_seg, kv_seg = _pair(segment_ids, "segment_ids", b, tq, tk)
+    return MaskSpec(dense, q_steps, kv_steps, q_seg, kv_seg)
+
+
+def _dense(spec: MaskSpec) -> jax.Array | None:
+    """The AND of the spec's parts as one bool array broadcastable to (B, h, Tq, Tk)."""
+    parts = [] if spec.dense is None else [spec.dense]
+    if spec.q_steps is not None:
+        parts.append(step_causal_mask(spec.q_steps, spec.kv_steps))
+    if spec.q_segments is not None:
+        parts.append(segment_mask(spec.q_segments, spec.kv_segments))
+    return functools.reduce(jnp.logical_and, parts) if parts else None
 
 
 def attention(
@@ -120,10 +201,11 @@ def attention(
       scale: logit scale; default 1/sqrt(head_dim).
       bias: optional additive float bias broadcastable to (B, heads, Tq, Tk)
         (T5's relative position bias).
-      implementation: ``"xla"`` or ``"cudnn"`` (falls back to XLA with a logged reason).
+      implementation: ``"xla"``, ``"chunked"``, ``"cudnn"`` or ``"auto"`` (module
+        docstring; a replaced cuDNN path is logged once with its reason).
 
     Returns:
-      (B, Tq, heads, head_dim) in the dtype of ``q``.
+      (B, Tq, heads, head_dim) in the dtype of ``q``. A query that sees no key gives 0.
     """
     if implementation not in IMPLEMENTATIONS:
         raise ValueError(
@@ -138,36 +220,21 @@ def attention(
         raise ValueError(
             f"attention shapes disagree: q{tuple(q.shape)} k{tuple(k.shape)} v{tuple(v.shape)}"
         )
+    spec = _mask_spec(mask, step_ids, segment_ids, q, k)
+    if bias is not None:
+        bias = jnp.asarray(bias)
+        bias = bias.reshape((1,) * (4 - bias.ndim) + bias.shape)
 
-    masks = [] if mask is None else [mask.astype(bool)]
-    if step_ids is not None:
-        qs, ks = step_ids if isinstance(step_ids, tuple) else (step_ids, step_ids)
-        masks.append(step_causal_mask(qs, ks))
-    if segment_ids is not None:
-        qs, ks = segment_ids if isinstance(segment_ids, tuple) else (segment_ids, segment_ids)
-        masks.append(segment_mask(qs, ks))
-    full_mask = None
-    for m in masks:
-        m = m.reshape((1,) * (4 - m.ndim) + m.shape) if m.ndim < 4 else m
-        full_mask = m if full_mask is None else jnp.logical_and(full_mask, m)
-
-    impl = implementation
+    impl, reason = choose_implementation(
+        q, k, implementation, masked=not spec.empty or bias is not None
+    )
+    if reason is not None:
+        _log_fallback(implementation, reason, impl)
     if impl == "cudnn":
-        reason = cudnn_unavailable_reason(q, k)
-        if reason is not None:
-            _log_fallback(reason)
-            impl = "xla"
-    if impl == "cudnn":
-        bias_c = None if bias is None else bias.astype(q.dtype)
-        if full_mask is not None:
-            # cuDNN wants the full (B, heads, Tq, Tk) mask; broadcast once here.
-            full_mask = jnp.broadcast_to(
-                full_mask, (q.shape[0], q.shape[2], q.shape[1], k.shape[1])
-            )
-        return jax.nn.dot_product_attention(
-            q, k, v, bias=bias_c, mask=full_mask, scale=scale, implementation="cudnn"
-        )
-    return _xla_attention(q, k, v, full_mask, bias, scale)
+        return attention_cudnn.cudnn_attention(q, k, v, _dense(spec), bias, scale)
+    if impl == "chunked":
+        return chunked_attention(q, k, v, spec, bias, scale)
+    return _xla_attention(q, k, v, _dense(spec), bias, scale)
 
 
 def _xla_attention(q, k, v, mask, bias, scale):
