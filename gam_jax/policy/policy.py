@@ -2,24 +2,33 @@
 
 Example::
 
-    from gam_jax.policy import Policy
+    from gam_jax.policy import Policy, PolicyConfig
 
-    policy = Policy(cfg, params, action_stats, proprio_stats,
-                    language_encoder=text_encoder, num_envs=64)
+    policy = Policy(cfg, params, action_stats, proprio_stats, language_encoder=text_encoder,
+                    policy_config=PolicyConfig(num_envs=64))
     policy.reset("put the bowl on the plate")      # or one instruction per env
     for _ in range(steps):
         chunk = policy.act(obs)                    # (64, C, 7) raw actions, run open-loop
         obs = env.step(chunk)
+        policy.observe_executed(chunk)             # what actually ran (optional)
 
 ``act`` validates the observation (errors name the field and the environment),
 normalises proprio with the stats stored beside the params, runs the jitted
 :func:`gam_jax.policy.step.step` (language K/V cached per episode, per-step K/V while
 the window fills), and denormalises the refine-path chunk of the newest step.
+
+Four :class:`PolicyConfig` options reproduce the reference evaluator's rollout where it
+differs from ours (they coincide under the released protocol, history 1):
+``prompt_normalization``, ``deep_causal_mask``, ``prev_action`` and ``decode_horizon``;
+``PolicyConfig(**REFERENCE_ROLLOUT)`` sets all four. ``docs/policy.md`` says which is
+which and why the defaults.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import re
 from collections.abc import Callable, Sequence
 
 import jax
@@ -33,6 +42,39 @@ from gam_jax.policy.validation import validate_observation
 
 LanguageEncoder = Callable[[Sequence[str]], tuple[np.ndarray, np.ndarray]]
 
+PROMPT_NORMALIZATIONS = ("none", "reference")
+PREV_ACTIONS = ("predicted", "executed")
+# The reference evaluator's rollout (eval_libero_unified.py defaults, deep pass as called
+# there); ours differs from it in each of these when H > 1.
+REFERENCE_ROLLOUT = {
+    "prompt_normalization": "reference",
+    "deep_causal_mask": False,
+    "prev_action": "executed",
+    "decode_horizon": "full",
+}
+# What the reference sends to T5 when its LIBERO prompt normalisation leaves nothing.
+EMPTY_PROMPT = "perform the task"
+_SCENE_PREFIX = re.compile(r"([A-Z]+_)+SCENE[0-9]+_")
+_NOT_ALNUM = re.compile(r"[^0-9A-Za-z]+")
+
+
+def reference_prompt(text: str) -> str:
+    """The reference evaluator's LIBERO prompt normalisation (its default).
+
+    Strips surrounding whitespace, then a ``_demo`` suffix and a LIBERO scene prefix
+    (upper-case words and ``SCENE<k>``, e.g. ``LIVING_ROOM_SCENE2_``, matched before
+    lower-casing), turns every run of characters other than ASCII letters and digits
+    (underscores, punctuation, accented letters) into one space, lower-cases and trims.
+    An empty result becomes ``"perform the task"``.
+    """
+    s = str(text or "").strip()
+    s = s.removesuffix("_demo")
+    m = _SCENE_PREFIX.match(s)
+    if m:
+        s = s[m.end() :]
+    s = _NOT_ALNUM.sub(" ", s).lower()
+    return " ".join(s.split()) or EMPTY_PROMPT
+
 
 @dataclasses.dataclass(frozen=True)
 class PolicyConfig:
@@ -42,11 +84,30 @@ class PolicyConfig:
       num_envs: N, environments stepped together.
       history: context window H; None = the model config's ``history``.
       max_abs_proprio: observations with a larger |proprio| entry are rejected.
+      prompt_normalization: ``"none"`` (ours): instructions go to T5 as given, as the
+        training pipeline gives them; ``"reference"``: :func:`reference_prompt` first
+        (lower-cased, punctuation stripped; for checkpoints trained on such strings).
+      deep_causal_mask: step-causal global attention in the deep blocks at rollout;
+        None (ours) = the model config's ``deep_causal_mask`` (the paper's, True in the
+        presets); False = the reference evaluator, which never passes the mask.
+      prev_action: the previous-action chunk of the next step: ``"predicted"`` (ours) =
+        the chunk this step predicted; ``"executed"`` (reference) = the last C actions
+        reported through :meth:`Policy.observe_executed`, re-normalised.
+      decode_horizon: steps the deep pass decodes: None (ours) = the context window;
+        ``"full"`` (reference default) = the model config's ``history`` (the training H);
+        an int D. When D exceeds the window, the window is extended autoregressively by
+        imagined steps (predicted tokens, proprio and action) before the deep pass; the
+        action is still read at the newest observed step. Changes the output only when
+        the deep pass is not step-causal.
     """
 
     num_envs: int = 1
     history: int | None = None
     max_abs_proprio: float = 1e3
+    prompt_normalization: str = "none"
+    deep_causal_mask: bool | None = None
+    prev_action: str = "predicted"
+    decode_horizon: int | str | None = None
 
     def __post_init__(self):
         if not isinstance(self.num_envs, int) or self.num_envs <= 0:
@@ -57,6 +118,34 @@ class PolicyConfig:
             raise ValueError(
                 f"PolicyConfig.max_abs_proprio must be > 0, got {self.max_abs_proprio!r}"
             )
+        if self.prompt_normalization not in PROMPT_NORMALIZATIONS:
+            raise ValueError(
+                f"PolicyConfig.prompt_normalization must be one of {PROMPT_NORMALIZATIONS}, "
+                f"got {self.prompt_normalization!r}"
+            )
+        if not (self.deep_causal_mask is None or isinstance(self.deep_causal_mask, bool)):
+            raise ValueError(
+                "PolicyConfig.deep_causal_mask must be None (the model config's), True or "
+                f"False, got {self.deep_causal_mask!r}"
+            )
+        if self.prev_action not in PREV_ACTIONS:
+            raise ValueError(
+                f"PolicyConfig.prev_action must be one of {PREV_ACTIONS}, got {self.prev_action!r}"
+            )
+        d = self.decode_horizon
+        if not (
+            d is None or d == "full" or (isinstance(d, int) and not isinstance(d, bool) and d > 0)
+        ):
+            raise ValueError(
+                f"PolicyConfig.decode_horizon must be None, 'full' or a positive int, got {d!r}"
+            )
+
+
+# Shared by every Policy: policies of equal model configs (hashable frozen dataclasses)
+# reuse one compilation.
+_language_jit = jax.jit(step_lib.language_state, static_argnums=0)
+_init_jit = jax.jit(step_lib.init_state, static_argnums=(0, 2, 3))
+_step_jit = jax.jit(step_lib.step, static_argnums=0, static_argnames="decode_horizon")
 
 
 class Policy:
@@ -83,11 +172,14 @@ class Policy:
         policy_config: PolicyConfig | None = None,
     ):
         self.config = config
-        self.model = GAM(config)
         self.params = params
         self.policy_config = pc = policy_config or PolicyConfig()
+        causal = config.deep_causal_mask if pc.deep_causal_mask is None else pc.deep_causal_mask
+        # The rollout model: the deep-pass mask is a rollout choice; params are unchanged.
+        self.model = GAM(config.replace(deep_causal_mask=causal))
         self.num_envs = pc.num_envs
         self.history = pc.history or config.history
+        self.decode_horizon = config.history if pc.decode_horizon == "full" else pc.decode_horizon
         if action_stats.dim != config.action_dim:
             raise ValueError(
                 f"action_stats have {action_stats.dim} dims, the model acts in {config.action_dim}"
@@ -101,14 +193,25 @@ class Policy:
         if config.predictor.use_language and language_encoder is None:
             raise ValueError("the model uses language: pass language_encoder")
         self.language_encoder = language_encoder
-        model = self.model
-        self._language = jax.jit(lambda p, e, m: step_lib.language_state(model, p, e, m))
-        self._init = jax.jit(
-            lambda lang: step_lib.init_state(model, lang, self.num_envs, self.history)
-        )
-        self._step = jax.jit(lambda p, s, i, pr, v: step_lib.step(model, p, s, i, pr, v))
+        # (params, state, images, proprio, view) -> (actions, state): the compiled step.
+        self._step = functools.partial(_step_jit, self.model, decode_horizon=self.decode_horizon)
         self._state = None
+        self._executed = None  # (N, C, A) normalised: the last C executed actions
+        self._awaiting_executed = False
+        self.prompts: list[str] | None = None
         self.last_actions_normalized: np.ndarray | None = None
+
+    def with_options(self, **changes) -> Policy:
+        """The same model, params and stats with ``PolicyConfig`` fields changed, e.g.
+        ``load_policy(path).with_options(**REFERENCE_ROLLOUT)``."""
+        return Policy(
+            self.config,
+            self.params,
+            self.action_stats,
+            self.proprio_stats,
+            language_encoder=self.language_encoder,
+            policy_config=dataclasses.replace(self.policy_config, **changes),
+        )
 
     @property
     def t(self) -> int:
@@ -134,22 +237,35 @@ class Policy:
                 raise ValueError(
                     f"reset() got {len(texts)} instructions for {self.num_envs} environments"
                 )
+            if self.policy_config.prompt_normalization == "reference":
+                texts = [reference_prompt(t) for t in texts]
+            self.prompts = texts
             emb, mask = self.language_encoder(texts)
             want = (self.num_envs, c.language_len, c.language_dim)
             if tuple(np.shape(emb)) != want:
                 raise ValueError(
                     f"language encoder returned shape {np.shape(emb)}, expected {want}"
                 )
-            language = self._language(self.params, jnp.asarray(emb), jnp.asarray(mask, bool))
+            language = _language_jit(
+                self.model, self.params, jnp.asarray(emb), jnp.asarray(mask, bool)
+            )
         else:
             language = step_lib.Language(prefix=None, cross=None)
-        self._state = self._init(language)
+        self._state = _init_jit(self.model, language, self.num_envs, self.history)
+        g = self.config
+        self._executed = np.zeros((self.num_envs, g.chunk, g.action_dim), np.float32)
+        self._awaiting_executed = False
         self.last_actions_normalized = None
 
     def act(self, observation) -> np.ndarray:
         """Observation of every environment -> (N, C, A) denormalised action chunks."""
         if self._state is None:
             raise RuntimeError("Policy.reset(instruction) must be called before act()")
+        if self._awaiting_executed and self.policy_config.prev_action == "executed":
+            raise RuntimeError(
+                "PolicyConfig.prev_action='executed': call observe_executed(actions) with "
+                "the actions run since the last act() before the next act()"
+            )
         g = self.config
         obs = validate_observation(
             observation,
@@ -171,4 +287,47 @@ class Policy:
         )
         norm = np.asarray(actions)
         self.last_actions_normalized = norm
+        self._awaiting_executed = True
         return self.action_stats.denormalize(norm)
+
+    def observe_executed(self, actions) -> None:
+        """Reports the actions run since the last :meth:`act`, in act()'s raw units.
+
+        Args:
+          actions: (N, K, A), 1 <= K <= C: the first K actions of the chunk as the robot
+            (or simulator) ran them, after any clipping or gripper thresholding.
+
+        With ``prev_action="executed"`` the next step's previous-action chunk becomes the
+        normalised last C executed actions (earlier calls and, at an episode start, the
+        zero chunk fill the front when K < C), and this call is required after every
+        act(). With ``"predicted"`` the actions are checked and otherwise unused.
+        """
+        if self._state is None or not self._awaiting_executed:
+            raise RuntimeError(
+                "observe_executed() reports the actions of the last act(); call act() first"
+            )
+        g = self.config
+        a = np.asarray(actions)
+        if (
+            a.ndim != 3
+            or a.shape[0] != self.num_envs
+            or a.shape[2] != g.action_dim
+            or not 1 <= a.shape[1] <= g.chunk
+        ):
+            raise ValueError(
+                f"observe_executed: actions have shape {a.shape}, expected "
+                f"(N={self.num_envs}, K, {g.action_dim}) with 1 <= K <= C={g.chunk}"
+            )
+        if not np.issubdtype(a.dtype, np.number):
+            raise ValueError(f"observe_executed: actions have dtype {a.dtype}, expected float")
+        bad = ~np.isfinite(a).all(axis=(1, 2))
+        if bad.any():
+            raise ValueError(
+                f"observe_executed: NaN/inf actions in env(s) {np.flatnonzero(bad)[:8].tolist()}"
+            )
+        self._awaiting_executed = False
+        if self.policy_config.prev_action != "executed":
+            return
+        norm = self.action_stats.normalize(a.astype(np.float32))
+        self._executed = np.concatenate([self._executed, norm], axis=1)[:, -g.chunk :]
+        self._state = {**self._state, "last_action": jnp.asarray(self._executed)}

@@ -18,9 +18,19 @@ refine-path chunk of the newest step.
 The DA3 deep blocks always run over the H window slots with unfilled slots masked
 (``slot_valid``). Shapes are static (N environments, H slots), so the step compiles once.
 State is a plain dict pytree (see :func:`init_state`).
+
+With ``decode_horizon`` D (the reference evaluator's rollout), a window of n < D steps is
+first extended by D - n imagined steps, as the reference does: the deep pass decodes the
+current predicted sequence, the last slot's action chunk becomes the imagined step's
+previous action, its predicted tokens and proprio its observation, and the predictor
+re-runs over the last H steps of observed + imagined history; the deep pass then decodes
+all D steps and the action is read at the newest observed slot (n - 1). One branch per
+window length n (``lax.switch``), each with static shapes.
 """
 
 from __future__ import annotations
+
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -60,6 +70,7 @@ def init_state(model: GAM, language: Language, num_envs: int, history: int) -> d
         "view": jnp.zeros((n, h, g.views), bool),
         "pred_tokens": jnp.zeros(tok, jnp.float32),
         "pred_action": jnp.zeros((n, h, g.views, g.backbone.width), jnp.float32),
+        "pred_proprio": jnp.zeros((n, h, g.proprio_dim), jnp.float32),
         "last_action": jnp.zeros((n, g.chunk, g.action_dim), jnp.float32),
         "language": language,
         "cache": cache,
@@ -130,6 +141,7 @@ def _grow(model, params, state, z, proprio, view):
         "view": _set_slot(state["view"], view, t),
         "pred_tokens": _set_slot(state["pred_tokens"], out["next_tokens"][:, 0], t),
         "pred_action": _set_slot(state["pred_action"], out["action_tokens"][:, 0], t),
+        "pred_proprio": _set_slot(state["pred_proprio"], out["next_proprio"][:, 0], t),
         "cache": cache,
     }
 
@@ -150,10 +162,70 @@ def _slide(model, params, state, z, proprio, view):
         **new,
         "pred_tokens": out["next_tokens"],
         "pred_action": out["action_tokens"],
+        "pred_proprio": out["next_proprio"],
     }
 
 
-def step(model: GAM, params: dict, state: dict, images, proprio, view):
+def _newest_actions(model, params, state, slot):
+    """The deep pass over the H slots (slots > ``slot`` masked) -> (N, C, A) at ``slot``."""
+    h = state["tokens"].shape[1]
+    step_valid = jnp.broadcast_to(jnp.arange(h) <= slot, state["view"].shape[:2])
+    dec = model.decode(
+        params, state["pred_tokens"], state["pred_action"], step_valid, state["view"]
+    )
+    newest = jax.lax.dynamic_index_in_dim(dec["refined_tokens"], slot, axis=1)  # (N, 1, V, D)
+    view_now = jax.lax.dynamic_index_in_dim(state["view"], slot, axis=1)
+    return model.actions(params, newest, view_now)[:, 0]
+
+
+def _decode_actions(model, params, tokens, action_tokens, view):
+    """The deep pass and action head over k valid steps -> (N, k, C, A)."""
+    n, k = tokens.shape[:2]
+    dec = model.decode(params, tokens, action_tokens, jnp.ones((n, k), bool), view)
+    return model.actions(params, dec["refined_tokens"], view)
+
+
+def _append(x: jax.Array, value: jax.Array) -> jax.Array:
+    """x (N, S, ...) with value (N, ...) appended as step S."""
+    return jnp.concatenate([x, value[:, None].astype(x.dtype)], axis=1)
+
+
+def _imagined_actions(model, params, state, n: int, horizon: int):
+    """Window of n (static) observed steps extended to ``horizon`` steps -> (N, C, A)."""
+    h = state["tokens"].shape[1]
+    hist = {k: state[k][:, :n] for k in ("tokens", "proprio", "prev", "view")}
+    seq = {
+        "tokens": state["pred_tokens"][:, :n],
+        "action": state["pred_action"][:, :n],
+        "proprio": state["pred_proprio"][:, :n],
+        "view": state["view"][:, :n],
+    }
+    view_now = state["view"][:, n - 1]  # imagined steps keep the newest step's cameras
+    for _ in range(horizon - n):
+        decoded = _decode_actions(model, params, seq["tokens"], seq["action"], seq["view"])
+        last_action = decoded[:, -1]
+        hist = {
+            "tokens": _append(hist["tokens"], seq["tokens"][:, -1]),
+            "proprio": _append(hist["proprio"], seq["proprio"][:, -1]),
+            "prev": _append(hist["prev"], last_action),
+            "view": _append(hist["view"], view_now),
+        }
+        win = {k: v[:, -h:] for k, v in hist.items()}
+        out, _ = _predict(
+            model, params, state, 0, None, win["tokens"], win["proprio"], win["prev"], win["view"]
+        )
+        seq = {
+            "tokens": _append(seq["tokens"], out["next_tokens"][:, -1]),
+            "action": _append(seq["action"], out["action_tokens"][:, -1]),
+            "proprio": _append(seq["proprio"], out["next_proprio"][:, -1]),
+            "view": _append(seq["view"], view_now),
+        }
+    return _decode_actions(model, params, seq["tokens"], seq["action"], seq["view"])[:, n - 1]
+
+
+def step(
+    model: GAM, params: dict, state: dict, images, proprio, view, decode_horizon: int | None = None
+):
     """One policy step.
 
     Args:
@@ -163,6 +235,8 @@ def step(model: GAM, params: dict, state: dict, images, proprio, view):
       images: (N, V, S, S, 3) uint8.
       proprio: (N, P) normalised proprio.
       view: (N, V) bool valid views.
+      decode_horizon: None = decode the window; D (static) = decode windows shorter
+        than D extended by imagined steps to D (see the module docstring).
 
     Returns:
       (actions (N, C, A) normalised, new state).
@@ -179,11 +253,14 @@ def step(model: GAM, params: dict, state: dict, images, proprio, view):
         state,
     )
     slot = jnp.minimum(t, h - 1)
-    step_valid = jnp.broadcast_to(jnp.arange(h) <= slot, state["view"].shape[:2])
-    dec = model.decode(
-        params, state["pred_tokens"], state["pred_action"], step_valid, state["view"]
-    )
-    newest = jax.lax.dynamic_index_in_dim(dec["refined_tokens"], slot, axis=1)  # (N, 1, V, D)
-    view_now = jax.lax.dynamic_index_in_dim(state["view"], slot, axis=1)
-    actions = model.actions(params, newest, view_now)[:, 0]
+    if decode_horizon is None:
+        actions = _newest_actions(model, params, state, slot)
+    else:
+        branches = [
+            functools.partial(_imagined_actions, model, params, n=n, horizon=decode_horizon)
+            if n < decode_horizon
+            else functools.partial(_newest_actions, model, params, slot=n - 1)
+            for n in range(1, h + 1)
+        ]
+        actions = jax.lax.switch(slot, branches, state)
     return actions, {**state, "t": t + 1, "last_action": actions}

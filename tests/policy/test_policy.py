@@ -10,7 +10,7 @@ import pytest
 from gam_jax.models import gam
 from gam_jax.policy import NormStats, ObservationError, Policy, PolicyConfig
 from gam_jax.policy import validate_observation as validate
-from tests.policy.tiny import ACTION_STATS, PROPRIO_STATS
+from tests.policy.tiny import ACTION_STATS, PROPRIO_STATS, fake_t5
 
 N, HIST, S, L, E = 2, 2, 28, 6, 16
 
@@ -27,12 +27,7 @@ def _config(mode, causal):
 
 def _language(texts):
     """A deterministic stand-in for the T5 encoder: (n, L, E) states and masks."""
-    emb = np.stack(
-        [np.random.default_rng(sum(map(ord, t))).standard_normal((L, E)) for t in texts]
-    ).astype(np.float32)
-    mask = np.ones((len(texts), L), bool)
-    mask[:, 4:] = False
-    return emb, mask
+    return fake_t5(texts, L, E)
 
 
 @pytest.fixture(

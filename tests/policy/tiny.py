@@ -41,3 +41,14 @@ def config_and_params(history: int = 2, chunk: int = 4):
         lambda p, x: x + 0.3 if "gamma" in jax.tree_util.keystr(p) else x, params
     )
     return cfg, params
+
+
+def fake_t5(texts, length: int = L, width: int = E, valid: int = 4):
+    """A deterministic stand-in for the T5 encoder: (n, length, width) states seeded by
+    each text, and masks with the first ``valid`` tokens set."""
+    emb = np.stack(
+        [np.random.default_rng(sum(map(ord, t))).standard_normal((length, width)) for t in texts]
+    ).astype(np.float32)
+    mask = np.ones((len(texts), length), bool)
+    mask[:, valid:] = False
+    return emb, mask
