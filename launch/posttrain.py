@@ -13,7 +13,8 @@ preset is the reference's post-training recipe: history 1, chunk 8, LR 5e-5 (act
 x10, predictor x0.2, backbone x1), 500 warm-up steps then cosine to 1%, weight decay 0,
 clip 1.0, global batch 24 (``--batch-size``), 150k steps, checkpoints every 2000.
 
-Where the weights come from (``--init.gam``, checked against ``--model`` before training):
+Where the weights come from (``--init.gam``, checked against ``--model`` before training;
+the preset names ``/ckpt/gam_pretrained.pt`` with ``allow_pickle`` on, so pass your path):
 
 * an official GAM training checkpoint (``.pt``, read by
   ``gam_jax.weights.gam_reference.load_checkpoint``): ``--init.gam PATH.pt

@@ -251,6 +251,12 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None) -> dict:
             json.dumps(to_dict(cfg), indent=2, sort_keys=True) + "\n"
         )
 
+    evaluator = None  # periodic MJX evaluation (gam_jax.train.evaluation); env built lazily
+    if cfg.eval.every:
+        from gam_jax.train.evaluation import PeriodicEval
+
+        evaluator = PeriodicEval(cfg, stats, language)
+
     per_sample = flops_lib.train_flops_per_sample(cfg.model)
     reporter = Reporter(
         cfg.log,
@@ -347,6 +353,8 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None) -> dict:
                 reporter.scalars(step, m)
             if cfg.log.depth_image_every and step % cfg.log.depth_image_every == 0:
                 _log_depth(reporter, cfg, state, batch, step)
+            if cfg.eval.every and step % cfg.eval.every == 0:
+                reporter.scalars(step, evaluator(state))
             done = step == cfg.steps
             preempt = signals.received or (stop_after is not None and step - start >= stop_after)
             if step % cfg.checkpoint.every == 0 or done or preempt:

@@ -2,13 +2,15 @@
 # GAM pretraining on SLURM: one task per node, every GPU of the node in that one process.
 #
 #   sbatch launch/slurm/pretrain.sbatch                       # gam-giant-pretrain, 8 x 8 GPUs
-#   sbatch --nodes 2 launch/slurm/pretrain.sbatch --steps 1000 --workdir runs/try
-#   PRESET=gam-giant-posttrain sbatch launch/slurm/pretrain.sbatch --init.gam /ckpt/gam.pt \
+#   WORKDIR=/shared/runs/try sbatch --nodes 2 launch/slurm/pretrain.sbatch --steps 1000
+#   PRESET=gam-giant-posttrain sbatch --nodes 1 launch/slurm/pretrain.sbatch --init.gam X.pt \
 #       --init.allow-pickle
 #
 # Arguments after the script name go to launch/pretrain.py (every TrainConfig field; see
-# docs/training.md). Set WORKDIR to a shared file system: every node writes its share of
-# each orbax checkpoint there, and a restart resumes from the newest complete one.
+# docs/training.md), except the preset and the work directory: set PRESET and WORKDIR (the
+# script reads WORKDIR/summary.json). WORKDIR must be on a shared file system: every node
+# writes its share of each orbax checkpoint there, and a restart resumes from the newest
+# complete one.
 #
 # Preemption and time limits: SLURM sends SIGTERM to every task 120 s before the time
 # limit (--signal=TERM@120); the trainer then finishes its step, saves a checkpoint (and

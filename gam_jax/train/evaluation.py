@@ -1,0 +1,149 @@
+"""Periodic evaluation during training: the MJX evaluator on a small nominal suite.
+
+    evaluator = PeriodicEval(cfg, stats, language)   # builds nothing yet
+    scalars = evaluator(state)   # {"eval/success/<task>": rate, ..., "eval/success_mean": m}
+
+Every ``TrainConfig.eval.every`` steps the trainer hands its current state to a
+:class:`PeriodicEval`: the full params become a :class:`gam_jax.policy.Policy` (the model
+config, normalisation statistics and instruction encoder of the run, as in the policy
+directories the trainer writes), and :func:`gam_jax.sim.evaluator.run` rolls it out on
+``eval.episodes`` nominal episodes (no perturbation) of every task of ``eval.suite`` on the
+same accelerators. The episodes are drawn from ``TrainConfig.seed`` alone, so every
+evaluation of a run sees the same scenes and the curve over steps compares like with like.
+
+The batched environment (MJX-Warp scene, renderer, jitted physics) is built on the first
+call and kept for the rest of the run; the policy step compiles once as well (the params
+are an argument, not a constant). Its camera side is ``cfg.model.image_size`` and it
+executes ``cfg.model.chunk`` actions open loop per policy call. At most ``eval.num_envs``
+worlds run together, never more than there are episodes
+(:func:`gam_jax.sim.evaluator.batch_size`). Warp's info messages are turned off.
+
+Multi-host: gathering the params is a collective, so every process calls the evaluator;
+only process 0 simulates (the others return ``{}`` and wait at the next step's
+collectives). Params are copied to the first local device in float32, on top of the
+training state (about 5 GiB for gam-giant).
+
+Exit: after MJX-Warp has run, the interpreter can hang at exit (as for every simulator
+script, see :mod:`gam_jax.sim.cli`). Everything the trainer writes is committed before
+:func:`gam_jax.train.train` returns, so a script that trains with ``eval.every > 0`` should
+flush and leave with ``os._exit``; tests run such a training in a subprocess
+(``tests/train/_eval_worker.py``), never inside pytest.
+
+Layering: this module sits at the top of ``gam_jax.train`` (beside ``trainer.py``, which
+imports it lazily and only when ``eval.every > 0``); it imports ``gam_jax.sim`` and
+``gam_jax.policy``, and the MJX-Warp environment only when the first evaluation runs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import jax
+import numpy as np
+
+from gam_jax.sim import evaluator as sim_eval
+from gam_jax.train.config import TrainConfig
+from gam_jax.train.trainer import _host_params, _norm_stats
+
+PREFIX = "eval/"
+
+
+def sim_config(cfg: TrainConfig) -> sim_eval.EvalConfig:
+    """The simulator's evaluation settings for a training run (nominal scenes only)."""
+    return sim_eval.EvalConfig(
+        suite=cfg.eval.suite,
+        episodes=cfg.eval.episodes,
+        perturb=(),
+        chunk=cfg.model.chunk,
+        seed=cfg.seed,
+        video_envs=0,
+    )
+
+
+def policy_model_config(cfg: TrainConfig):
+    """The model config the rollout policy runs: float32 params (as the gathered ones)."""
+    bb = dataclasses.replace(cfg.model.backbone, param_dtype="float32")
+    return dataclasses.replace(cfg.model, backbone=bb)
+
+
+def scalars(summary: dict) -> dict[str, float]:
+    """``{"eval/success/<task>": rate, "eval/success_mean": mean over tasks}`` of a
+    :func:`gam_jax.sim.evaluator.summarize` result."""
+    per_task = {k: float(v["success"]) for k, v in summary["per_task"].items()}
+    out = {f"{PREFIX}success/{k}": v for k, v in per_task.items()}
+    rates = [v for v in per_task.values() if not math.isnan(v)]
+    out[f"{PREFIX}success_mean"] = float(np.mean(rates)) if rates else float("nan")
+    return out
+
+
+class PeriodicEval:
+    """Evaluates training states in the simulator; one environment for the whole run.
+
+    Args:
+      cfg: the run config (``cfg.eval`` says what to evaluate).
+      stats: ``{dataset: DatasetStats}`` of the run (empty for synthetic data: identity
+        normalisation); ``cfg.eval_dataset`` (default: the first) is the one used.
+      language: the run's :class:`gam_jax.train.language.Language` (None when the model
+        uses no language).
+    """
+
+    def __init__(self, cfg: TrainConfig, stats: dict, language=None):
+        from gam_jax.sim.controller import ControlConfig
+
+        self.cfg = cfg
+        # Validated here, at the start of the run, not at the first evaluation step.
+        self.sim_cfg = sim_config(cfg)
+        self.num_envs = sim_eval.batch_size(self.sim_cfg, cfg.eval.num_envs)
+        self.action_stats, self.proprio_stats = _norm_stats(stats, cfg.eval_dataset)
+        if cfg.model.predictor.use_language and language is None:
+            raise ValueError("PeriodicEval: the model uses language; pass the run's language")
+        self.language = language
+        self.model_config = policy_model_config(cfg)
+        self.control = ControlConfig()
+        self._env = None
+        self.calls = 0
+
+    @property
+    def env(self):
+        """The batched environment, built on first use (MJX-Warp; slow to build)."""
+        if self._env is None:
+            from gam_jax.sim.cli import warp_verbosity
+            from gam_jax.sim.env import BatchedEnv, EnvConfig
+
+            warp_verbosity(False)  # not a line per Warp kernel module in the training log
+            env_cfg = EnvConfig(
+                control=self.control, image_size=self.cfg.model.image_size, depth=False
+            )
+            self._env = BatchedEnv(env_cfg, num_envs=self.num_envs, render=True)
+        return self._env
+
+    def policy(self, params: dict):
+        """A rollout policy over ``num_envs`` worlds from full float32 host params."""
+        from gam_jax.policy import Policy, PolicyConfig
+        from gam_jax.sim.policies import GAMPolicy
+
+        # On one device once, not copied from the host at every policy call.
+        params = jax.device_put(params, jax.local_devices()[0])
+        policy = Policy(
+            self.model_config,
+            params,
+            self.action_stats,
+            self.proprio_stats,
+            language_encoder=self.language,
+            policy_config=PolicyConfig(num_envs=self.num_envs),
+        )
+        return GAMPolicy(policy, self.control, name="train-eval")
+
+    def __call__(self, state) -> dict[str, float]:
+        """Success rates of ``state``'s params (``{}`` on processes other than 0)."""
+        params = _host_params(state)  # a collective on multi-host: every process calls it
+        if jax.process_index() != 0:
+            return {}
+        t0 = time.time()
+        results = sim_eval.run(self.env, self.policy(params), self.sim_cfg, progress=False)
+        self.calls += 1
+        out = scalars(sim_eval.summarize(results))
+        out[f"{PREFIX}seconds"] = time.time() - t0
+        return out
