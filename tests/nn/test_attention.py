@@ -154,13 +154,19 @@ def _gam_steps(t):
     return np.repeat(np.arange(2), [t // 2, t - t // 2])  # 2 views / steps
 
 
-def _case(t, seed):
-    """Inputs at length t with GAM's masks, incl. queries that see no key (sample 1)."""
-    q, k, v = _qkv(seed, b=2, t=t, h=2, d=16)
-    steps = jnp.asarray(_gam_steps(t))
+def _case(t, seed, tq=None):
+    """Inputs at length t with GAM's masks, incl. queries that see no key (sample 1).
+
+    With tq < t the queries are the last tq tokens (the predictor's step tokens against the
+    language prefix + steps: 2064 x 2141) and the step ids come as a (q, kv) pair.
+    """
+    tq = t if tq is None else tq
+    q, k, v = _qkv(seed, b=2, t=tq, h=2, d=16, tk=t)
+    kv_steps = _gam_steps(t)
+    steps = jnp.asarray(kv_steps) if tq == t else (jnp.asarray(kv_steps[t - tq :]), kv_steps)
     keep = np.ones((2, t), bool)
     keep[0, -3:] = False  # padded keys
-    first = int(np.sum(_gam_steps(t) == _gam_steps(t)[0]))
+    first = int(np.sum(kv_steps == kv_steps[0]))
     keep[1, :first] = False  # sample 1: the first step's queries see no valid key
     return q, k, v, steps, jnp.asarray(keep)[:, None, None, :]
 
@@ -171,6 +177,7 @@ def _value_and_grads(q, k, v, bias, mask, step_ids, w, *, impl, block=None):
 
     Masks are arguments, not closure constants: XLA would constant-fold them for seconds.
     """
+
     def loss(q, k, v, bias):
         if block is None:
             out = attention(q, k, v, bias=bias, mask=mask, step_ids=step_ids, implementation=impl)
@@ -199,17 +206,19 @@ def _assert_close(got, want, rtol):
         np.testing.assert_allclose(a, b, rtol=rtol, atol=rtol * np.abs(b).max(), err_msg=name)
 
 
-@pytest.mark.parametrize("t", [LANG, 257, 258, 514, 516, 2064 + LANG])
-def test_chunked_matches_xla_at_model_lengths(t):
-    q, k, v, steps, keep = _case(t, seed=t)
-    unseen = int(np.sum(_gam_steps(t) == _gam_steps(t)[0]))  # sample 1's first-step rows
-    # Blocks of 64 make every length span several padded tiles; 2141 runs at the default
+@pytest.mark.parametrize(
+    "tq,t", [(t, t) for t in (LANG, 257, 258, 514, 516, 2064 + LANG)] + [(2064, 2064 + LANG)]
+)
+def test_chunked_matches_xla_at_model_lengths(tq, t):
+    q, k, v, steps, keep = _case(t, seed=t, tq=tq)
+    # Sample 1's first-step queries see no valid key (with tq < t they are not queries).
+    unseen = int(np.sum(_gam_steps(t) == _gam_steps(t)[0])) if tq == t else 0
+    # Blocks of 64 make the short lengths span several padded tiles; 2141 runs at the default
     # (5 x 5 tiles of 432, 19 padded rows).
-    for block in [64] if t != 2064 + LANG else [None]:
-        got, want = _compare(q, k, v, mask=keep, step_ids=steps, block=block)
-        _assert_close(got, want, rtol=1e-5)
-        assert np.all(want[0][1, :unseen] == 0) and np.all(got[0][1, :unseen] == 0)
-        assert np.all(got[1][1, :unseen] == 0)  # and they pass no gradient to q
+    got, want = _compare(q, k, v, mask=keep, step_ids=steps, block=64 if t < 2000 else None)
+    _assert_close(got, want, rtol=1e-5)
+    assert np.all(want[0][1, :unseen] == 0) and np.all(got[0][1, :unseen] == 0)
+    assert np.all(got[1][1, :unseen] == 0)  # and they pass no gradient to q
 
 
 def test_chunked_bias_cross_attention_and_bias_grad():
@@ -292,6 +301,33 @@ def test_chunked_saves_training_memory():
     # XLA keeps float32 logits and probabilities of 4 x 1032^2 (17 MB each) for the backward.
     assert xla > 2 * 4 * 4 * t * t, xla
     assert chunked < xla / 3, (chunked, xla)
+
+
+@pytest.mark.slow
+def test_chunked_memory_at_gam_size():
+    # The measurement of docs/attention.md: value_and_grad of one call at GAM's 2141 tokens
+    # (B 4, heads 16, head_dim 64, bf16, step ids + key-valid mask). Compiles only (~30 s).
+    b, h, t, d = 4, 16, 2064 + LANG, 64
+    sd = jax.ShapeDtypeStruct((b, t, h, d), jnp.bfloat16)
+    steps = jnp.asarray(_gam_steps(t), jnp.int32)
+
+    def temp_bytes(impl):
+        def loss(q, k, v, keep):
+            out = attention(
+                q, k, v, mask=keep[:, None, None, :], step_ids=steps, implementation=impl
+            )
+            return out.astype(jnp.float32).sum()
+
+        fn = jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2)))
+        compiled = fn.lower(sd, sd, sd, jax.ShapeDtypeStruct((b, t), bool)).compile()
+        return compiled.memory_analysis().temp_size_in_bytes
+
+    xla, chunked = temp_bytes("xla"), temp_bytes("chunked")
+    print(
+        f"\ntemp bytes at B {b}, heads {h}, T {t}: xla {xla / 2**20:.1f} MiB, "
+        f"chunked {chunked / 2**20:.1f} MiB"
+    )
+    assert chunked < xla / 5
 
 
 # ---------------------------------------------------------------- choosing a path (CPU)
@@ -403,6 +439,7 @@ def _gpu_cases():
     for t in (LANG, 257, 258, 514, 516, 2064 + LANG):
         cases.append((f"T{t}-nomask", t, t, "none"))
         cases.append((f"T{t}-gam", t, t, "gam"))
+    cases.append((f"steps-2064x{2064 + LANG}", 2064, 2064 + LANG, "gam"))
     cases.append((f"cross-2064x{LANG}", 2064, LANG, "keys"))
     cases.append((f"t5-{LANG}-bias", LANG, LANG, "bias"))
     return cases
@@ -422,22 +459,27 @@ def test_cudnn_runs_or_falls_back_on_gpu(impl, name, tq, tk, kind):
         keep[0, ..., -3:] = False
         kw["mask"] = jnp.asarray(keep)
     if kind == "gam":
-        kw["step_ids"] = jnp.asarray(_gam_steps(tq))
+        steps = _gam_steps(tk)
+        kw["step_ids"] = jnp.asarray(steps) if tq == tk else (steps[tk - tq :], steps)
     if kind == "bias":
         kw["bias"] = jnp.asarray(np.random.default_rng(18).standard_normal((1, h, tq, tk)))
-        kw["scale"] = 1.0
     w = jnp.asarray(np.random.default_rng(19).standard_normal(q.shape), jnp.bfloat16)
 
-    def fwd(impl_, q, k, v):
+    # Masks and weights travel as jit arguments (as in the models), not as constants XLA
+    # would fold for seconds.
+    @functools.partial(jax.jit, static_argnums=0)
+    def fwd(impl_, q, k, v, kw):
         return attention(q, k, v, implementation=impl_, **kw)
 
-    def grads(impl_, q, k, v):
-        return jax.grad(lambda *a: jnp.sum(fwd(impl_, *a) * w, dtype=jnp.float32), (0, 1, 2))(
-            q, k, v
-        )
+    @functools.partial(jax.jit, static_argnums=0)
+    def grads(impl_, q, k, v, kw, w):
+        def loss(q, k, v):
+            return jnp.sum(attention(q, k, v, implementation=impl_, **kw) * w, dtype=jnp.float32)
 
-    hlo_f = jax.jit(functools.partial(fwd, impl)).lower(q, k, v).as_text()
-    hlo_b = jax.jit(functools.partial(grads, impl)).lower(q, k, v).as_text()
+        return jax.grad(loss, (0, 1, 2))(q, k, v)
+
+    hlo_f = fwd.lower(impl, q, k, v, kw).as_text()
+    hlo_b = grads.lower(impl, q, k, v, kw, w).as_text()
     ran_f = "__cudnn$fmha" in hlo_f
     ran_b = re.search(r"__cudnn\$fmha\w*Backward", hlo_b) is not None
     used, reason = choose_implementation(q, k, impl, masked=kind != "none")
@@ -448,10 +490,8 @@ def test_cudnn_runs_or_falls_back_on_gpu(impl, name, tq, tk, kind):
     )
     assert ran_f == ran_b == (used == "cudnn")
 
-    got = [jax.jit(functools.partial(fwd, impl))(q, k, v)]
-    got += list(jax.jit(functools.partial(grads, impl))(q, k, v))
-    want = [jax.jit(functools.partial(fwd, "xla"))(q, k, v)]
-    want += list(jax.jit(functools.partial(grads, "xla"))(q, k, v))
+    got = [fwd(impl, q, k, v, kw), *grads(impl, q, k, v, kw, w)]
+    want = [fwd("xla", q, k, v, kw), *grads("xla", q, k, v, kw, w)]
     for label, a, b_ in zip(("out", "dq", "dk", "dv"), got, want, strict=True):
         a, b_ = np.asarray(a, np.float32), np.asarray(b_, np.float32)
         assert np.all(np.isfinite(a)), label
