@@ -152,4 +152,6 @@ def main(argv: list[str] | None = None, default_preset: str = "demo") -> int:
 if __name__ == "__main__":
     from gam_jax.utils import cli
 
-    cli.run_main(main)
+    # hard exit: after MJX-Warp ran (periodic evaluation, demo data) the interpreter can
+    # hang at exit; everything is saved and flushed before main returns.
+    cli.run_main(main, hard_exit=True)

@@ -50,7 +50,7 @@ def make_step(model_config: GAMConfig, optimizer: optax.GradientTransformation, 
                 return model.loss(merge(trainable, state.frozen), batch, sub)
 
         (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
-        grad_norm = optax.global_norm(grads)
+        grad_norm = optax.tree.norm(grads)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)

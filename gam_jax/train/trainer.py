@@ -184,19 +184,20 @@ def _prune_policies(workdir: Path, keep_steps: set[int]) -> None:
 
 
 # ----------------------------------------------------------------------------- loop
-def train(cfg: TrainConfig, *, stop_after: int | None = None) -> dict:
+def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> dict:
     """Runs (or resumes) training; returns a summary dict (also ``workdir/summary.json``).
 
     Args:
       cfg: the run config.
       stop_after: stop (with a checkpoint) after this many steps of this call, as a
         preemption would (tests use it).
+      devices: the devices of the mesh (default: every device of every process).
     """
     workdir = Path(cfg.workdir).expanduser().resolve()
     workdir.mkdir(parents=True, exist_ok=True)
     pidx, pcount = jax.process_index(), jax.process_count()
     is_main = pidx == 0
-    mesh = shard_lib.make_mesh(cfg.mesh)
+    mesh = shard_lib.make_mesh(cfg.mesh, devices)
     shard_lib.check_batch_divisible(cfg.batch_size, mesh)
     shapes = GAM(cfg.model).param_shapes()
     labels = state_lib.trainable_labels(shapes, cfg.model)
@@ -205,7 +206,7 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None) -> dict:
     state_shardings = jax.tree_util.tree_map(lambda x: x.sharding, target)
     batch_sh = shard_lib.batch_sharding(mesh)
     step_fn = jit_step(
-        make_step(cfg.model, optimizer), state_shardings, batch_sh, shard_lib.replicated(mesh)
+        make_step(cfg.model, optimizer, mesh), state_shardings, batch_sh, shard_lib.replicated(mesh)
     )
     exact_data = cfg.source == "rlds" and cfg.data.resume == "exact"
     ckpts = ckpt_lib.Checkpoints(workdir, cfg.checkpoint, with_data=exact_data)
@@ -221,6 +222,12 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None) -> dict:
             )
 
         resumed = ckpts.restore_latest(target, loader_factory if exact_data else None)
+        if resumed is None and ckpts.steps():
+            raise RuntimeError(
+                f"{ckpts.directory} holds checkpoints {ckpts.steps()} but none restores into "
+                "this config (see the warnings above); fix the config, move the directory away "
+                "or pass --checkpoint.no-resume to start from scratch"
+            )
     if resumed is not None:
         start, state, meta, loader = resumed
         stats = _stats_from_meta(meta)
@@ -246,10 +253,6 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None) -> dict:
     language = None
     if cfg.model.predictor.use_language:
         language = language_lib.build(cfg.t5, cfg.model, workdir, seed=cfg.seed)
-    if is_main:
-        (workdir / "config.json").write_text(
-            json.dumps(to_dict(cfg), indent=2, sort_keys=True) + "\n"
-        )
 
     evaluator = None  # periodic MJX evaluation (gam_jax.train.evaluation); env built lazily
     if cfg.eval.every:
@@ -268,6 +271,10 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None) -> dict:
         config_dict=to_dict(cfg),
     )
     signals = _Signals().install()
+    if is_main:  # after the signal handlers: from here on SIGTERM means "save and stop"
+        (workdir / "config.json").write_text(
+            json.dumps(to_dict(cfg), indent=2, sort_keys=True) + "\n"
+        )
     pending: list[tuple[int, dict]] = []  # (step, device metrics) not yet checked
     losses: dict[int, float] = {}
     seen = np.zeros(len(getattr(loader, "names", [])) or 1, np.int64)
@@ -325,7 +332,7 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None) -> dict:
             host = next(loader)
             if "dataset_id" in host:
                 np.add.at(seen, np.clip(host["dataset_id"], 0, len(seen) - 1), 1)
-            batch = model_batch(host)
+            batch = model_batch(host, cfg.model)
             if language is not None:
                 batch["language_emb"], batch["language_mask"] = language(host["language"])
             batch = to_global(batch, batch_sh)
@@ -356,11 +363,12 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None) -> dict:
             if cfg.eval.every and step % cfg.eval.every == 0:
                 reporter.scalars(step, evaluator(state))
             done = step == cfg.steps
-            preempt = signals.received or (stop_after is not None and step - start >= stop_after)
+            sig = _agree(signals.received, step, cfg.log.every, pcount)
+            preempt = sig or (stop_after is not None and step - start >= stop_after)
             if step % cfg.checkpoint.every == 0 or done or preempt:
                 save(step)
             if preempt and not done:
-                stopped = signals.received or "stop_after"
+                stopped = (signals.received or "signal (another process)") if sig else "stop_after"
                 break
         ckpts.wait()
     finally:
@@ -383,6 +391,19 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None) -> dict:
     if is_main:
         (workdir / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     return summary
+
+
+def _agree(received: str | None, step: int, every: int, process_count: int) -> bool:
+    """Whether to stop for a signal now. One process decides alone; several decide together
+    on log steps (so all of them save the same step), whichever process got the signal."""
+    if process_count == 1:
+        return bool(received)
+    if step % every:
+        return False
+    from jax.experimental import multihost_utils
+
+    flags = multihost_utils.process_allgather(np.array(bool(received)))
+    return bool(np.any(flags))
 
 
 def _stats_from_meta(meta: dict) -> dict:
