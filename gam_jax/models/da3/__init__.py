@@ -45,18 +45,28 @@ Behaviour worth knowing:
 * ``attn_impl`` ("xla" | "cudnn") goes to ``gam_jax.nn.attention`` in every block;
   ``param_dtype`` / ``dtype`` set backbone storage / compute dtypes; the head runs in
   ``head_dtype`` (float32 by default). Softmax and LayerNorm statistics are float32.
+* Training memory: ``remat`` ("none" | "dots_saveable" | "full") checkpoints each block;
+  ``scan=True`` runs runs of identical blocks as ``lax.scan`` over stacked params
+  (``stack_blocks`` / ``unstack_blocks`` convert from / to the per-block names that
+  checkpoints and importers use; :mod:`.scan` gives the layout).
 """
 
 from gam_jax.models.da3.config import CONFIG_NAMES, DA3Config, get_config
 from gam_jax.models.da3.model import DA3, DA3Output, DeepOutput, init, preprocess
+from gam_jax.models.da3.remat import REMAT_POLICIES
+from gam_jax.models.da3.scan import scan_segments, stack_blocks, unstack_blocks
 
 __all__ = [
     "CONFIG_NAMES",
     "DA3",
+    "REMAT_POLICIES",
     "DA3Config",
     "DA3Output",
     "DeepOutput",
     "get_config",
     "init",
     "preprocess",
+    "scan_segments",
+    "stack_blocks",
+    "unstack_blocks",
 ]

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
+from gam_jax.models.da3.remat import RematPolicy, normalize_remat
 from gam_jax.nn.attention import IMPLEMENTATIONS
 
 DTypeName = Literal["float32", "bfloat16", "float16"]
@@ -48,8 +49,14 @@ class DA3Config:
       ref_view_strategy: reference-view choice of :func:`forward` for >= 3 views
         (the package default is ``"saddle_balanced"``); GAM's deep path always uses
         slot 0.
-      remat: recompute each block's activations in the backward pass
-        (``jax.checkpoint``): training memory of one block instead of all.
+      remat: per-block ``jax.checkpoint`` policy for training, ``"none"``,
+        ``"dots_saveable"`` (keep weight-matmul outputs, recompute attention) or
+        ``"full"`` (keep block inputs only); see :mod:`.remat`. The old bool still
+        loads (True -> "full", False -> "none").
+      scan: run runs of identical blocks with ``lax.scan`` over stacked params
+        (layout of :mod:`.scan`: ``backbone/scan_{first}_{last}``); compiles each
+        repeated block once. Params come from :func:`.scan.stack_blocks`;
+        checkpoints and importers keep the per-block ``backbone/blocks_{i}`` names.
     """
 
     name: str = "da3-small"
@@ -71,9 +78,12 @@ class DA3Config:
     dtype: DTypeName = "float32"
     head_dtype: DTypeName = "float32"
     ref_view_strategy: RefViewStrategy = "saddle_balanced"
-    remat: bool = False
+    remat: RematPolicy = "none"
+    scan: bool = False
 
     def __post_init__(self):
+        object.__setattr__(self, "remat", normalize_remat(self.remat, "DA3Config.remat"))
+
         def bad(field: str, why: str):
             raise ValueError(f"DA3Config.{field}: {why} (got {getattr(self, field)!r})")
 
@@ -112,6 +122,8 @@ class DA3Config:
                 bad(f, f"must be one of {_DTYPES}")
         if self.ref_view_strategy not in REF_VIEW_STRATEGIES:
             bad("ref_view_strategy", f"must be one of {REF_VIEW_STRATEGIES}")
+        if not isinstance(self.scan, bool):
+            bad("scan", "must be a bool")
 
     @property
     def head_dim(self) -> int:

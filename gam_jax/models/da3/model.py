@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -21,7 +22,9 @@ from gam_jax.models.da3.config import REF_SELECTION_MIN_VIEWS, DA3Config
 from gam_jax.models.da3.dpt import DualDPT
 from gam_jax.models.da3.interp import pos_embed_matrices
 from gam_jax.models.da3.ref_view import select_reference_view
+from gam_jax.models.da3.remat import remat
 from gam_jax.models.da3.rope import global_positions, local_positions
+from gam_jax.models.da3.scan import Segment, is_stacked, scan_segments, stack_blocks
 from gam_jax.models.da3.vit import LN_EPS, Block, PatchEmbed, layer_norm
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -70,6 +73,15 @@ class DA3Output:
     features: tuple[jax.Array, ...]
     camera_tokens: tuple[jax.Array, ...]
     ref_view: jax.Array
+
+
+class _BlockInputs(NamedTuple):
+    """Per-call block inputs shared by every block of a :meth:`DA3._run`."""
+
+    local_pos: jax.Array  # int (N, 2)
+    global_pos: jax.Array  # int (S N, 2)
+    key_valid: jax.Array | None  # bool (B, 1, 1, S N)
+    token_steps: jax.Array | None  # int (B, S N) or (S N,)
 
 
 def _dt(name: str):
@@ -151,7 +163,16 @@ class DA3:
     # ---- init ------------------------------------------------------------------------
 
     def param_shapes(self) -> dict:
-        """The params pytree as ``jax.ShapeDtypeStruct`` leaves (nothing allocated)."""
+        """The params pytree as ``jax.ShapeDtypeStruct`` leaves (nothing allocated).
+
+        With ``config.scan`` the blocks are in the stacked layout (:mod:`.scan`).
+        """
+        shapes = self._block_param_shapes()
+        if self.config.scan:
+            return jax.eval_shape(lambda t: stack_blocks(t, self.config), shapes)
+        return shapes
+
+    def _block_param_shapes(self) -> dict:
         return jax.eval_shape(self._flax_init, jax.random.key(0))
 
     def _flax_init(self, rng: jax.Array) -> dict:
@@ -177,7 +198,7 @@ class DA3:
         return {"backbone": backbone, "head": head}
 
     def init(self, rng: jax.Array) -> dict:
-        """Random params; see :func:`init`."""
+        """Random params; see :func:`init`. Same values with and without ``scan``."""
         # Filled on the host from the abstract tree: compiling Linen's initialisers for
         # ~500 tensors takes XLA longer (tens of seconds on CPU) than numpy needs.
         seed = int(jax.random.randint(rng, (), 0, np.iinfo(np.int32).max))
@@ -200,7 +221,8 @@ class DA3:
                 val = np.zeros(shape, np.float32)
             return jnp.asarray(val, leaf.dtype)
 
-        return jax.tree_util.tree_map_with_path(fill, self.param_shapes())
+        params = jax.tree_util.tree_map_with_path(fill, self._block_param_shapes())
+        return stack_blocks(params, self.config) if self.config.scan else params
 
     # ---- pieces ----------------------------------------------------------------------
 
@@ -258,12 +280,6 @@ class DA3:
             is_ref = jnp.arange(slots)[None, :] == ref_slot[:, None]
         return jnp.where(is_ref[..., None], cam[0], cam[1]).astype(_dt(self.config.dtype))
 
-    def _block_fn(self, i: int):
-        def apply(p, t, pos, mask, steps):
-            return self._blocks[i].apply({"params": p}, t, pos, mask=mask, step_ids=steps)
-
-        return jax.checkpoint(apply) if self.config.remat else apply
-
     def _final_norm(self, params: dict, x: jax.Array) -> jax.Array:
         return self._norm.apply({"params": params["backbone"]["norm"]}, x)
 
@@ -286,37 +302,106 @@ class DA3:
         Token 0 is overwritten by ``cam`` (B, S, D) just before block alt_start. Local
         blocks attend within a slot, global blocks across all slots of a sample, with
         ``token_steps`` (B, S N) step ids and ``key_valid`` (B, 1, 1, S N) key mask.
+        With ``config.scan`` every segment of :mod:`.scan` inside the range is one
+        ``lax.scan``; blocks of a segment the range cuts run one by one.
         """
         c = self.config
         bp = params["backbone"]
-        b, s, n, d = x.shape
+        self._check_layout(bp)
+        s, n = x.shape[1:3]
         n_special = 1 + n_extra
-        lpos = jnp.asarray(local_positions(*grid_hw, n_special))
-        gpos = jnp.asarray(np.tile(global_positions(*grid_hw, n_special), (s, 1)))
-        local = x
+        ctx = _BlockInputs(
+            jnp.asarray(local_positions(*grid_hw, n_special)),
+            jnp.asarray(np.tile(global_positions(*grid_hw, n_special), (s, 1))),
+            key_valid,
+            token_steps,
+        )
+        state = (x, x)  # (current stream, output of the last local block)
         feats, cams, layers = [], [], []
-        for i in range(start, stop):
-            if i == c.alt_start and cam is not None:
-                x = x.at[:, :, 0].set(cam.astype(x.dtype))
-                local = local.at[:, :, 0].set(cam.astype(x.dtype))
-            rope = i >= c.alt_start
-            blk = self._block_fn(i)
-            if c.is_global(i):
-                pos = gpos if rope else None
-                y = blk(bp[f"blocks_{i}"], x.reshape(b, s * n, d), pos, key_valid, token_steps)
-                x = y.reshape(b, s, n, d)
+        for piece in self._pieces(start, stop):
+            first = piece.start if isinstance(piece, Segment) else piece
+            if first == c.alt_start and cam is not None:
+                state = tuple(t.at[:, :, 0].set(cam.astype(t.dtype)) for t in state)
+            if isinstance(piece, Segment):
+                state = self._scan_segment(piece, bp[piece.name], state, ctx)
+                last = piece.stop - 1
             else:
-                pos = lpos if rope else None
-                x = blk(bp[f"blocks_{i}"], x.reshape(b * s, n, d), pos, None, None)
-                x = x.reshape(b, s, n, d)
-                local = x
-            if collect and i in c.out_layers:
+                state = self._block(piece, self._params_of(bp, piece), state, ctx)
+                last = piece
+            if collect and last in c.out_layers:
+                x, local = state
                 patches = slice(n_special, None)
                 normed = self._final_norm(params, x[:, :, patches])
                 feats.append(jnp.concatenate([local[:, :, patches], normed], axis=-1))
                 cams.append(jnp.concatenate([local[:, :, 0], x[:, :, 0]], axis=-1))
-                layers.append(i)
-        return x, tuple(feats), tuple(cams), tuple(layers)
+                layers.append(last)
+        return state[0], tuple(feats), tuple(cams), tuple(layers)
+
+    def _pieces(self, start: int, stop: int) -> list:
+        """What :meth:`_run` runs: block indices, or whole segments with ``scan``."""
+        if not self.config.scan:
+            return list(range(start, stop))
+        out = []
+        for seg in scan_segments(self.config):
+            if start <= seg.start and seg.stop <= stop:
+                out.append(seg)
+            else:
+                out.extend(range(max(seg.start, start), min(seg.stop, stop)))
+        return out
+
+    def _check_layout(self, bp: dict) -> None:
+        c = self.config
+        if c.scan and not is_stacked(bp):
+            raise ValueError(
+                "DA3Config.scan=True needs stacked block params (backbone/scan_*); these "
+                "are per-block (backbone/blocks_*): convert them with "
+                "gam_jax.models.da3.stack_blocks(params, config)"
+            )
+        if not c.scan and is_stacked(bp):
+            raise ValueError(
+                "these DA3 params are stacked (backbone/scan_*) but DA3Config.scan is "
+                "False: set scan=True or convert them with unstack_blocks(params, config)"
+            )
+
+    def _params_of(self, bp: dict, i: int) -> dict:
+        """Block i's params from either layout (a slice of its stack under ``scan``)."""
+        if not self.config.scan:
+            return bp[f"blocks_{i}"]
+        for seg in scan_segments(self.config):
+            if seg.start <= i < seg.stop:
+                kind = seg.kinds[(i - seg.start) % seg.period]
+                r = seg.blocks(kind).index(i)
+                return jax.tree.map(lambda a: a[r], bp[seg.name][kind])
+        raise AssertionError(f"block {i} is in no segment")
+
+    def _block(self, i: int, p: dict, state, ctx: _BlockInputs, *, in_scan: bool = False):
+        """Block i on state = (x, local), each (B, S, N, D); returns the new state."""
+        c = self.config
+        x, local = state
+        b, s, n, d = x.shape
+        rope = i >= c.alt_start
+
+        def apply(p, t, pos, mask, steps):
+            return self._blocks[i].apply({"params": p}, t, pos, mask=mask, step_ids=steps)
+
+        fn = remat(apply, c.remat, prevent_cse=not in_scan)
+        if c.is_global(i):
+            pos = ctx.global_pos if rope else None
+            y = fn(p, x.reshape(b, s * n, d), pos, ctx.key_valid, ctx.token_steps)
+            return y.reshape(b, s, n, d), local
+        pos = ctx.local_pos if rope else None
+        y = fn(p, x.reshape(b * s, n, d), pos, None, None).reshape(b, s, n, d)
+        return y, y
+
+    def _scan_segment(self, seg: Segment, group: dict, state, ctx: _BlockInputs):
+        """One ``lax.scan`` over the repeats of ``seg`` with its stacked params."""
+
+        def body(state, p):
+            for j, kind in enumerate(seg.kinds):
+                state = self._block(seg.start + j, p[kind], state, ctx, in_scan=True)
+            return state, None
+
+        return jax.lax.scan(body, state, group)[0]
 
     # ---- the split API ---------------------------------------------------------------
 

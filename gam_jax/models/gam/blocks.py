@@ -151,6 +151,30 @@ class Block(nn.Module):
             x = x + self.cross_scale(self.cross_attn(self.cross_norm(x), k, v, keep))
         return x + self.ffn_scale(self.ffn(self.ffn_norm(x)))
 
+    def layer(self, x, cos, sin, steps, keep, prefix=None, cross=None):
+        """The whole block as one call (what ``PredictorConfig.remat`` checkpoints).
+
+        Args:
+          x: (B, T, W) tokens; cos, sin: their RoPE tables; steps: (T,) step ids;
+          keep: (B, T) bool, False tokens are zeroed at the output and removed as keys.
+          prefix: optional (k, v, steps, valid) of earlier tokens: k, v (B, Tp, heads,
+            hd), steps (Tp,), valid (B, Tp); attended before x's own keys.
+          cross: (k, v, keep) of the language context in cross_attn mode.
+
+        Returns:
+          (y (B, T, W), k, v (B, T, heads, hd) of x's tokens).
+        """
+        q, k, v = self.project(x, cos, sin)
+        k_all, v_all, kv_steps, kv_valid = k, v, steps, keep
+        if prefix is not None:
+            pk, pv, p_steps, p_valid = prefix
+            k_all = jnp.concatenate([pk.astype(k.dtype), k], axis=1)
+            v_all = jnp.concatenate([pv.astype(v.dtype), v], axis=1)
+            kv_steps = jnp.concatenate([p_steps, steps])
+            kv_valid = jnp.concatenate([p_valid, keep], axis=1)
+        y = self.finish(x, self.attn.attend(q, k_all, v_all, steps, kv_steps, kv_valid), cross)
+        return y * keep[..., None].astype(y.dtype), k, v
+
     def language_kv(self, context):
         """Cross-attention k, v of the language context (B, L, W)."""
         return self.cross_attn.context_kv(context)

@@ -18,6 +18,7 @@ from typing import Literal
 
 from gam_jax.models.da3.config import DA3Config
 from gam_jax.models.da3.config import get_config as get_da3_config
+from gam_jax.models.da3.remat import RematPolicy, normalize_remat
 from gam_jax.nn.attention import IMPLEMENTATIONS
 
 LanguageMode = Literal["prefix", "cross_attn"]
@@ -73,6 +74,8 @@ class PredictorConfig:
       in_proj_eps: LayerNorm epsilon of the input projection.
       attn_impl: ``"xla"`` or ``"cudnn"`` for gam_jax.nn.attention.
       dtype: compute dtype (norm statistics and softmax stay float32).
+      remat: ``jax.checkpoint`` policy of each block in training: ``"none"``,
+        ``"dots_saveable"`` or ``"full"`` (see gam_jax.models.da3.remat).
     """
 
     width: int = 1024
@@ -91,8 +94,10 @@ class PredictorConfig:
     in_proj_eps: float = 1e-6
     attn_impl: Literal["xla", "cudnn"] = "xla"
     dtype: str = "float32"
+    remat: RematPolicy = "none"
 
     def __post_init__(self):
+        object.__setattr__(self, "remat", normalize_remat(self.remat, "PredictorConfig.remat"))
         _positive(self, "width", "depth", "heads", "ffn_hidden", "language_len", "language_dim")
         if self.width % self.heads:
             raise ValueError(f"PredictorConfig.heads={self.heads} must divide width={self.width}")

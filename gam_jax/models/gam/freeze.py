@@ -17,14 +17,12 @@ them (no weight decay drift either). :func:`lr_labels` gives the groups of spec 
 
 from __future__ import annotations
 
-import re
-
 import jax
 
+from gam_jax.models.da3.scan import blocks_of, scan_segments
 from gam_jax.models.gam.config import GAMConfig
 
 BACKBONE, HEAD, FROZEN = "backbone", "head", "frozen"
-_BLOCK = re.compile(r"blocks_(\d+)$")
 
 
 def _label(path, config: GAMConfig) -> str:
@@ -37,8 +35,16 @@ def _label(path, config: GAMConfig) -> str:
     if keys[1] == "head":
         return FROZEN
     name = keys[2]
-    if m := _BLOCK.match(name):
-        return BACKBONE if int(m.group(1)) >= config.trainable_from else FROZEN
+    if (blocks := blocks_of(name)) is not None:  # blocks_{i} or a scan stack
+        start = config.trainable_from
+        if blocks.start < start < blocks.stop:
+            starts = [s.start for s in scan_segments(config.backbone)]
+            raise ValueError(
+                f"da3/backbone/{name} stacks blocks {blocks.start}..{blocks.stop - 1} but "
+                f"training starts at block {start} inside it; with backbone.scan choose "
+                f"freeze_blocks_before among the stack starts {starts}"
+            )
+        return BACKBONE if blocks.start >= start else FROZEN
     if name in ("camera_token", "norm") and config.train_backbone_extras:
         return BACKBONE
     return FROZEN

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gam_jax.models.da3.remat import checkpoint_policy
 from gam_jax.models.gam import rope
 from gam_jax.models.gam.blocks import Block
 from gam_jax.models.gam.config import GAMConfig
@@ -91,7 +92,12 @@ class Predictor(nn.Module):
             self.language = LanguageEmbed(c)
         self.proprio_proj = TokenMLP(c.width, c.dtype)
         self.action_proj = TokenMLP(c.width, c.dtype)
-        self.blocks = [Block(c, name=f"blocks_{i}") for i in range(c.depth)]
+        block = Block
+        if c.remat != "none":
+            # The whole block (projections, attention, FFN) is one checkpointed call;
+            # without differentiation (the policy's cached pass) it costs nothing.
+            block = nn.remat(Block, policy=checkpoint_policy(c.remat), methods=["layer"])
+        self.blocks = [block(c, name=f"blocks_{i}") for i in range(c.depth)]
         out_init = nn.initializers.normal(0.02)
         dt = jnp.dtype(c.dtype)
         self.out_visual_norm = RMSNorm(c.norm_eps)
@@ -142,19 +148,12 @@ class Predictor(nn.Module):
         """Runs every block on x (B, T, W); returns y and the new tokens' KV lists."""
         ks, vs = [], []
         for i, blk in enumerate(self.blocks):
-            q, k, v = blk.project(x, cos, sin)
+            pre = None
+            if prefix is not None:
+                pre = (prefix.k[i], prefix.v[i], prefix.steps, prefix.valid)
+            x, k, v = blk.layer(x, cos, sin, steps, keep, pre, None if cross is None else cross[i])
             ks.append(k)
             vs.append(v)
-            if prefix is not None:
-                k_all = jnp.concatenate([prefix.k[i].astype(k.dtype), k], axis=1)
-                v_all = jnp.concatenate([prefix.v[i].astype(v.dtype), v], axis=1)
-                kv_steps = jnp.concatenate([prefix.steps, steps])
-                kv_valid = jnp.concatenate([prefix.valid, keep], axis=1)
-            else:
-                k_all, v_all, kv_steps, kv_valid = k, v, steps, keep
-            out = blk.attn.attend(q, k_all, v_all, steps, kv_steps, kv_valid)
-            x = blk.finish(x, out, None if cross is None else cross[i])
-            x = x * keep[..., None].astype(x.dtype)
         return x, ks, vs
 
     def _rope(self, positions):
