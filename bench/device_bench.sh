@@ -11,7 +11,7 @@
 #   .ref/site/{depth_anything_3,omegaconf,addict}
 # Lead's call:   run(carry=[".ref"], timeout_s=600, command="bash bench/device_bench.sh")
 # Knobs (env): BENCH_SECONDS (total, default 560); MATMUL_END / JAX_END / TORCH_END (phase
-# ends in s from the start, default 100 / 320 / total-40); PROFILE=1 (jax.profiler trace
+# ends in s from the start, default 110 / 325 / total-40); PROFILE=1 (jax.profiler trace
 # of batch-1 steps -> $OUT/profile.tgz); JAX_POINTS / TORCH_POINTS (BATCH:HISTORY lists);
 # EXTRA_XLA_FLAGS (added to XLA_FLAGS of the JAX inference runs only); MATMUL_ARGS /
 # JAX_ARGS / TORCH_ARGS (appended to each script's arguments: later ones win). CPU smoke
@@ -48,14 +48,15 @@ phase() {
   ls .ref/site .ref/Geometric-Action-Model/src/robot/modeling 2>&1 | tr '\n' ' '; echo
 } 2>&1 | tee -a "$LOG"
 
-phase matmul "${MATMUL_END:-100}" python3 launch/bench_matmul.py --timeout 48 \
+phase matmul "${MATMUL_END:-110}" python3 launch/bench_matmul.py --timeout 60 \
   --out "$OUT/matmul.json" ${MATMUL_ARGS:-}
 
-JAX_XLA_FLAGS="${XLA_FLAGS:-} ${EXTRA_XLA_FLAGS:-}"
+# Unquoted echo trims: XLA reads a blank XLA_FLAGS as a file name and aborts.
+JAX_XLA_FLAGS="$(echo ${XLA_FLAGS:-} ${EXTRA_XLA_FLAGS:-})"
 PROF=""
 if [ "${PROFILE:-0}" = 1 ]; then PROF="--profile-dir /tmp/jax_profile"; fi
 # FLOP counts come from the CPU shape check (launch/bench_inference.py --shapes-only).
-phase jax "${JAX_END:-320}" env XLA_FLAGS="$JAX_XLA_FLAGS" python3 launch/bench_inference.py \
+phase jax "${JAX_END:-325}" env XLA_FLAGS="$JAX_XLA_FLAGS" python3 launch/bench_inference.py \
   --points "${JAX_POINTS:-1:1,1:4,64:1,8:1,256:1}" --attn cudnn,xla $PROF \
   --flops-from bench/results/gam_giant_flops.json --out "$OUT/inference_jax.json" ${JAX_ARGS:-}
 

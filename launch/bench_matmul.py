@@ -24,6 +24,7 @@ and after, and SM clock / power are sampled during every timed section.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import re
@@ -134,9 +135,14 @@ def _jax_square(n: int, iters: int, rounds: int) -> dict:
         out.block_until_ready()
         return (time.perf_counter() - t0) / iters
 
-    def fori(length):
+    @functools.cache
+    def chain(length):  # one compile per length, reused by every round
         g = jax.jit(lambda x, y: jax.lax.fori_loop(0, length, lambda i, c: c @ y, x))
         g(a, b).block_until_ready()  # compile + warm-up
+        return g
+
+    def fori(length):
+        g = chain(length)
         ts = []
         for _ in range(5):
             t0 = time.perf_counter()
