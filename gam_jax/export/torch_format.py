@@ -5,9 +5,11 @@ Directory::
     model.safetensors   da3.* (DA3 package names, the ray LayerNorm once), predictor.* and
                         action_head.* (reference GAM names), torch layout (Linear (out, in),
                         Conv (O, I, kh, kw)); metadata {"format": "gam_torch/1"}
-    config.json         {"format", "model": GAMConfig dict, "t5", "tokenizer", "dtype"}
+    config.json         {"format", "model": GAMConfig dict, "t5", "tokenizer", "dtype"}; "t5"
+                        names the T5 encoder (hub id or path; "t5" = the copy below)
     normalization.json  {"action": NormStats dict, "proprio": NormStats dict | null}
     gam_torch/          a copy of the runtime package (torch + numpy only)
+    t5/                 the policy directory's bundled T5 (save_policy(bundle_t5=True)), if any
     manifest.json
 
 Import (:func:`read`) is strict: a missing, unexpected or mis-shaped tensor is an error
@@ -26,6 +28,7 @@ from gam_jax.export.manifest import cast, write_json
 from gam_jax.models.gam import GAMConfig
 
 RUNTIME_DIR = "gam_torch"
+T5_DIR = "t5"
 PARTS = ("da3", "predictor", "action_head")
 # The runtime's file names (gam_jax.export.torch_runtime.files, which imports torch).
 FORMAT = "gam_torch/1"
@@ -91,12 +94,18 @@ def write(ckpt, directory: Path, dtype: str) -> dict:
 
     sd = {k: cast(v, dtype) for k, v in state_dict(ckpt.params, ckpt.config).items()}
     safetensors_io.save(sd, directory / WEIGHTS_FILE, metadata={"format": FORMAT, "dtype": dtype})
+    t5 = ckpt.t5 if ckpt.config.predictor.use_language else None
+    if t5 is not None and ckpt.kind == "policy" and not Path(t5).is_absolute():
+        bundled = Path(ckpt.source) / t5
+        if bundled.is_dir():  # a T5 saved inside the policy directory travels with it
+            shutil.copytree(bundled, directory / T5_DIR)
+            t5 = T5_DIR
     write_json(
         directory / CONFIG_FILE,
         {
             "format": FORMAT,
             "model": to_dict(ckpt.config),
-            "t5": ckpt.t5 if ckpt.config.predictor.use_language else None,
+            "t5": t5,
             "tokenizer": ckpt.tokenizer,
             "dtype": dtype,
         },

@@ -65,7 +65,7 @@ def jax_rollout(cfg, params, obs, lang) -> dict:
     model = gam.GAM(cfg)
 
     @jax.jit
-    def depth(state, slot):
+    def depth(params, state, slot):  # params as an argument: no giant constants to fold
         h = state["tokens"].shape[1]
         valid = jnp.broadcast_to(jnp.arange(h) <= slot, state["view"].shape[:2])
         dec = model.decode(
@@ -79,7 +79,7 @@ def jax_rollout(cfg, params, obs, lang) -> dict:
     for t, o in enumerate(obs):
         out["raw"].append(policy.act(o))
         out["norm"].append(policy.last_actions_normalized)
-        d, c = depth(policy._state, min(t, policy.history - 1))
+        d, c = depth(params, policy._state, min(t, policy.history - 1))
         out["depth"].append(np.asarray(d))
         out["conf"].append(np.asarray(c))
     return {k: np.stack(v) for k, v in out.items()}

@@ -240,3 +240,19 @@ def test_command_line(tiny, tmp_path, capsys):
         cli.main(args)
     with pytest.raises(ValueError, match="would replace the checkpoint"):
         export(tiny[2], "torch", tiny[2], overwrite=True)
+
+
+def test_bundled_t5_travels_with_the_torch_export(tiny, tmp_path):
+    from gam_jax.policy import save_policy
+
+    cfg, params, _, _, _ = tiny
+    (tmp_path / "t5src").mkdir()
+    (tmp_path / "t5src" / "config.json").write_text('{"d_model": 16}')
+    policy = save_policy(
+        tmp_path / "p", cfg, params, ACTION_STATS, t5=tmp_path / "t5src", bundle_t5=True
+    )
+    export(policy, "torch", tmp_path / "out")
+    config = json.loads((tmp_path / "out" / "config.json").read_text())
+    assert config["t5"] == "t5" and (tmp_path / "out" / "t5" / "config.json").is_file()
+    assert config["model"] == json.loads((policy / "policy.json").read_text())["config"]
+    assert load_export(tmp_path / "out").proprio_stats is None  # none saved

@@ -23,7 +23,7 @@ from tests.export.common import (
     runtime_rollout,
 )
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(3600)]
 torch = pytest.importorskip("torch")
 
 
