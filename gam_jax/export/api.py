@@ -13,6 +13,7 @@ explicitly (``dtype="bfloat16"``), never a default.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from pathlib import Path
 from typing import Any
@@ -24,12 +25,29 @@ FORMATS = manifest.EXPORT_FORMATS
 _WRITERS = {"da3": da3_hub.write, "gam-reference": reference.write, "torch": torch_format.write}
 
 
+def unscanned(config):
+    """``config`` with ``backbone.scan`` off: the per-block layout (``backbone/blocks_{i}``)
+    that checkpoints and every export hold, whatever the training ran."""
+    return config.replace(backbone=config.backbone.replace(scan=False))
+
+
 @functools.lru_cache(maxsize=8)
 def param_shapes(config) -> dict:
-    """``GAM(config).param_shapes()``, cached per (hashable, frozen) config."""
+    """``GAM(config).param_shapes()`` in the per-block layout; cached."""
     from gam_jax.models.gam import GAM
 
-    return GAM(config).param_shapes()
+    return GAM(unscanned(config)).param_shapes()
+
+
+def per_block(ckpt: Checkpoint) -> Checkpoint:
+    """``ckpt`` with DA3 params in the stacked scan layout converted to per-block names."""
+    from gam_jax.models.da3 import scan
+
+    da3 = ckpt.params["da3"]
+    if not scan.is_stacked(da3["backbone"]):
+        return ckpt
+    params = {**ckpt.params, "da3": scan.unstack_blocks(da3, ckpt.config.backbone)}
+    return dataclasses.replace(ckpt, params=params)
 
 
 def _stats_dict(ckpt: Checkpoint) -> dict[str, Any]:
@@ -75,6 +93,7 @@ def export(
     ckpt = checkpoint if isinstance(checkpoint, Checkpoint) else read_checkpoint(
         checkpoint, **read_kwargs
     )  # fmt: skip
+    ckpt = per_block(ckpt)
     manifest.check_params(ckpt.params, param_shapes(ckpt.config), ckpt.source)
     protect = Path(ckpt.source) if ckpt.source else None
     with manifest.staged(out, overwrite=overwrite, protect=protect) as tmp:
@@ -99,8 +118,9 @@ def load_export(directory: str | Path, *, verify: bool = True) -> Checkpoint:
 
     ``da3`` exports give ``params = {"da3": ...}`` only (with the GAM config and stats
     they came from); ``gam-reference`` and ``torch`` give the whole GAM. The config is the
-    manifest's (the one exported). Files are checked against the manifest's sha256 unless
-    ``verify=False``.
+    manifest's (the one exported); params are in the per-block layout (for
+    ``DA3Config.scan``, stack them with ``gam_jax.models.da3.scan.stack_blocks``). Files are
+    checked against the manifest's sha256 unless ``verify=False``.
     """
     from gam_jax.models.gam import GAMConfig
     from gam_jax.policy import NormStats
@@ -111,14 +131,15 @@ def load_export(directory: str | Path, *, verify: bool = True) -> Checkpoint:
     fmt = m["export_format"]
     config = from_dict(GAMConfig, m["config"], _where=f"{directory / manifest.MANIFEST}: config")
     stats = manifest.read_json(directory / manifest.STATS_FILE)
+    flat = unscanned(config)  # the readers build per-block params
     if fmt == "gam-reference":
-        ref = reference.read(directory, config)
+        ref = reference.read(directory, flat)
         params, action, proprio = ref.params, ref.action_stats, ref.proprio_stats
         if stats["proprio"] is None:  # the file stores no proprio normaliser then
             proprio = None
     else:
         reader = da3_hub.read if fmt == "da3" else torch_format.read
-        params = reader(directory, config)
+        params = reader(directory, flat)
         action = NormStats.from_dict(stats["action"])
         proprio = None if stats["proprio"] is None else NormStats.from_dict(stats["proprio"])
     return Checkpoint(

@@ -146,10 +146,7 @@ def check_params(params: Mapping, shapes: Mapping, where: str) -> None:
     if missing:
         problems.append(f"missing {len(missing)} key(s): {missing[:10]}")
     if unexpected:
-        hint = ""
-        if any("/scan_" in k for k in unexpected):
-            hint = " (stacked scan layout: convert with gam_jax.models.da3.scan.unstack_blocks)"
-        problems.append(f"unexpected {len(unexpected)} key(s){hint}: {unexpected[:10]}")
+        problems.append(f"unexpected {len(unexpected)} key(s): {unexpected[:10]}")
     if bad:
         problems.append(f"mis-shaped {len(bad)} key(s): {bad[:10]}")
     if problems:

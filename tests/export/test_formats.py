@@ -256,3 +256,18 @@ def test_bundled_t5_travels_with_the_torch_export(tiny, tmp_path):
     assert config["t5"] == "t5" and (tmp_path / "out" / "t5" / "config.json").is_file()
     assert config["model"] == json.loads((policy / "policy.json").read_text())["config"]
     assert load_export(tmp_path / "out").proprio_stats is None  # none saved
+
+
+def test_stacked_scan_params_export_per_block(tiny, tmp_path):
+    """DA3Config.scan params (backbone/scan_*) export in the per-block layout."""
+    from gam_jax.models.da3 import scan
+
+    cfg, params, policy_dir, _, _ = tiny
+    ck = read_checkpoint(policy_dir)
+    scfg = cfg.replace(backbone=cfg.backbone.replace(scan=True))
+    stacked = {**ck.params, "da3": scan.stack_blocks(ck.params["da3"], scfg.backbone)}
+    assert scan.is_stacked(stacked["da3"]["backbone"])
+    export(dataclasses.replace(ck, config=scfg, params=stacked), "torch", tmp_path / "s")
+    back = load_export(tmp_path / "s")
+    assert back.config == scfg
+    _assert_same(back.params, params)
