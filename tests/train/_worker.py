@@ -38,7 +38,14 @@ def main():
     out = {"devices": len(devs)}
     if scenario == "mesh_equal":
         # One step on (data 2, fsdp 4) vs one device, same data and init.
-        base = dict(steps=1, checkpoint=C.CheckpointConfig(every=1, async_save=False))
+        # Adam's first update is ~lr * sign(g): an eps far below the gradients' round-off
+        # (1e-6 vs |g| ~ 1e-7 on some entries) would turn reduction-order noise into
+        # lr-sized differences; eps 1e-3 keeps the comparison about the step's math.
+        base = dict(
+            steps=1,
+            checkpoint=C.CheckpointConfig(every=1, async_save=False),
+            optim=C.OptimConfig(lr=1e-3, eps=1e-3),
+        )
         sharded = tiny.train_config(
             f"{workdir}/mesh", mesh=C.MeshConfig(data=2, fsdp=4, min_shard_mb=0), **base
         )
