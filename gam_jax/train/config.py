@@ -346,8 +346,10 @@ def _demo() -> TrainConfig:
 def _giant_pretrain() -> TrainConfig:
     """The paper: DA3-giant (converted weights), L_s 12, H 4, C 8, batch 1024, AdamW."""
     model = gam.get_config("gam-giant")
-    bb = dataclasses.replace(model.backbone, dtype="bfloat16", attn_impl="cudnn")
-    pred = dataclasses.replace(model.predictor, dtype="bfloat16", attn_impl="cudnn")
+    # bf16 compute, fp32 masters; cuDNN flash attention where it runs, else the chunked
+    # exact path (CPU / TPU, fp32); every block rematerialised (the step fits at batch 8+).
+    bb = dataclasses.replace(model.backbone, dtype="bfloat16", attn_impl="auto", remat="full")
+    pred = dataclasses.replace(model.predictor, dtype="bfloat16", attn_impl="auto", remat="full")
     model = model.replace(backbone=bb, predictor=pred)
     data = DataConfig(resume="reseed", shuffle_buffer=50_000)
     return TrainConfig(
