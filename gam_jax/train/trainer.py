@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gam_jax.data.handoff import to_global
+from gam_jax.models.da3.scan import stack_blocks, unstack_blocks
 from gam_jax.models.gam import GAM
 from gam_jax.train import checkpoints as ckpt_lib
 from gam_jax.train import data as data_lib
@@ -92,15 +93,28 @@ def abstract_state(cfg: TrainConfig, optimizer, mesh):
 
 
 def initial_params(cfg: TrainConfig, rng) -> dict:
-    """Random params, or the DA3 / GAM weights named by ``cfg.init``."""
+    """Random params, or the DA3 / GAM weights named by ``cfg.init`` (in the stacked
+    layout when ``model.backbone.scan``)."""
     init = cfg.init
+    if not (init.gam or init.da3):
+        return GAM(cfg.model).init(rng)
+    per_block = _per_block(cfg.model)  # files hold per-block names
     if init.gam:
-        return _gam_params(cfg, init.gam)
-    if init.da3:
+        params = _gam_params(cfg.replace(model=per_block), init.gam)
+    else:
         from gam_jax.weights import gam_reference
 
-        return gam_reference.init_with_da3(cfg.model, rng, init.da3, allow_pickle=init.allow_pickle)
-    return GAM(cfg.model).init(rng)
+        params = gam_reference.init_with_da3(
+            per_block, rng, init.da3, allow_pickle=init.allow_pickle
+        )
+    if cfg.model.backbone.scan:
+        params = {**params, "da3": stack_blocks(params["da3"], cfg.model.backbone)}
+    return params
+
+
+def _per_block(model):
+    """``model`` with the DA3 blocks unrolled (the layout of every file we read or write)."""
+    return model.replace(backbone=dataclasses.replace(model.backbone, scan=False))
 
 
 def _gam_params(cfg: TrainConfig, source: str) -> dict:
@@ -156,9 +170,10 @@ def write_policy(cfg: TrainConfig, state, step: int, stats: dict, language) -> P
     if jax.process_index() != 0:
         return out
     action, proprio = _norm_stats(stats, cfg.eval_dataset)
-    model = dataclasses.replace(
-        cfg.model, backbone=dataclasses.replace(cfg.model.backbone, param_dtype="float32")
-    )
+    if cfg.model.backbone.scan:
+        params = {**params, "da3": unstack_blocks(params["da3"], cfg.model.backbone)}
+    model = _per_block(cfg.model)
+    model = model.replace(backbone=dataclasses.replace(model.backbone, param_dtype="float32"))
     bundle = language is not None and language.tokenizer == "bytes"
     return save_policy(
         out,
