@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import time
 from pathlib import Path
 from typing import Any
 
@@ -141,13 +142,29 @@ class Checkpoints:
                 state, meta = self.restore(step, abstract_state, loader)
                 return step, state, meta, loader
             except Exception as e:  # truncated / corrupt files, a missing item
+                aside = self._set_aside(step)
                 log.warning(
-                    "checkpoint %s does not restore (%s: %s); trying the one before",
+                    "checkpoint %s does not restore (%s: %s); moved to %s, trying the one before",
                     self.step_dir(step),
                     type(e).__name__,
                     str(e).splitlines()[0][:300] if str(e) else "",
+                    aside,
                 )
         return None
+
+    def _set_aside(self, step: int) -> Path:
+        """Moves an unrestorable step out of the manager's view (kept for inspection), so
+        the run can write that step again."""
+        aside = self.directory / "unrestorable" / f"{step}.{int(time.time())}"
+        if jax.process_index() == 0:
+            aside.parent.mkdir(parents=True, exist_ok=True)
+            self.step_dir(step).rename(aside)
+        if jax.process_count() > 1:
+            from jax.experimental import multihost_utils
+
+            multihost_utils.sync_global_devices(f"gam_jax_set_aside_{step}")
+        self.manager.reload()
+        return aside
 
     def close(self) -> None:
         self.manager.wait_until_finished()

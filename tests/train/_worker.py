@@ -69,6 +69,7 @@ def main():
             steps=4,
             mesh=C.MeshConfig(data=1, fsdp=8, min_shard_mb=0),
             checkpoint=ck,
+            optim=C.OptimConfig(lr=1e-3, eps=1e-3),  # see mesh_equal
         )
         first = train(big, stop_after=2)
         small = big.replace(mesh=C.MeshConfig(data=1, fsdp=2, min_shard_mb=0))

@@ -62,8 +62,12 @@ def test_truncated_newest_checkpoint_is_skipped(tmp_path, t5_dir, caplog):
     big.write_bytes(big.read_bytes()[: big.stat().st_size // 3])  # cut short
     with caplog.at_level(logging.WARNING, logger="gam_jax.train.checkpoints"):
         out = train(cfg.replace(steps=5))
-    assert out["start_step"] == 2
+    assert out["start_step"] == 2 and out["step"] == 5
     assert any("checkpoints/4" in r.getMessage() for r in caplog.records)
+    assert [
+        p.name.split(".")[0] for p in (tmp_path / "checkpoints" / "unrestorable").iterdir()
+    ] == ["4"]
+    assert (tmp_path / "checkpoints" / "4").is_dir()  # written again by the resumed run
 
 
 def test_sigterm_saves_a_restorable_checkpoint(tmp_path, t5_dir):
