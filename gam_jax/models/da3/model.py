@@ -384,7 +384,7 @@ class DA3:
         def apply(p, t, pos, mask, steps):
             return self._blocks[i].apply({"params": p}, t, pos, mask=mask, step_ids=steps)
 
-        fn = remat(apply, c.remat, prevent_cse=not in_scan)
+        fn = remat(apply, c.remat, in_scan=in_scan)
         if c.is_global(i):
             pos = ctx.global_pos if rope else None
             y = fn(p, x.reshape(b, s * n, d), pos, ctx.key_valid, ctx.token_steps)

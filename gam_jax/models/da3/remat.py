@@ -15,6 +15,7 @@ from collections.abc import Callable
 from typing import Literal
 
 import jax
+import jax.numpy as jnp
 
 RematPolicy = Literal["none", "dots_saveable", "full"]
 REMAT_POLICIES: tuple[str, ...] = ("none", "dots_saveable", "full")
@@ -44,12 +45,51 @@ def checkpoint_policy(name: str):
     raise ValueError(f"remat policy {name!r} has no checkpoint policy")
 
 
-def remat(fn: Callable, name: str, *, prevent_cse: bool = True) -> Callable:
+def remat(fn: Callable, name: str, *, in_scan: bool = False) -> Callable:
     """``fn`` under ``jax.checkpoint`` with the named policy (``"none"``: ``fn`` itself).
 
-    ``prevent_cse=False`` is right inside ``lax.scan`` bodies (jax's advice: the scan
-    already keeps XLA from merging the recomputation into the forward pass).
+    Outside a scan the recomputation is also made to depend on the output's cotangent
+    (:func:`after_cotangent`). Without that XLA is free to run it early, merged with
+    the forward pass or hoisted to the start of the backward pass, and on CPU it does:
+    a plain ``jax.checkpoint`` per block (optimization barriers included) leaves the
+    compiled temporaries unchanged. Inside ``lax.scan`` bodies (``in_scan``) the loop
+    already orders the recomputation, and ``prevent_cse=False`` is jax's advice there.
     """
     if name == "none":
         return fn
-    return jax.checkpoint(fn, policy=checkpoint_policy(name), prevent_cse=prevent_cse)
+    ck = jax.checkpoint(fn, policy=checkpoint_policy(name), prevent_cse=not in_scan)
+    return ck if in_scan else after_cotangent(ck)
+
+
+def after_cotangent(fn: Callable) -> Callable:
+    """``fn`` whose backward pass (its remat recomputation included) needs the cotangent
+    of its output before it can start.
+
+    The pullback's residuals (saved activations, inputs, weights) get ``+ 0 * g[0]``,
+    the first element of the output cotangent: XLA does not fold a float times zero
+    (NaN semantics), so the dependency survives every pass, unlike an optimization
+    barrier. The add fuses into the residuals' first use. A non-finite g[0] makes the
+    block's gradients NaN (they would be non-finite anyway). Reverse mode only
+    (``jax.jvp`` through it is refused). Arguments: pytrees of arrays; ints and bools get
+    float0 cotangents.
+    """
+
+    @jax.custom_vjp
+    def f(*args):
+        return fn(*args)
+
+    def fwd(*args):
+        return jax.vjp(fn, *args)  # (output, pullback): its leaves are the residuals
+
+    def bwd(pullback, g):
+        zero = jax.tree.leaves(g)[0].ravel()[0] * 0
+
+        def tie(x):
+            if jnp.issubdtype(x.dtype, jnp.floating):
+                return x + zero.astype(x.dtype)
+            return x
+
+        return jax.tree.map(tie, pullback)(g)
+
+    f.defvjp(fwd, bwd)
+    return f

@@ -26,7 +26,14 @@ from gam_jax.models.gam.config import (
     get_config,
 )
 from gam_jax.models.gam.freeze import lr_labels, stop_frozen, trainable_mask
-from gam_jax.models.gam.model import GAM, init, loss, param_counts
+from gam_jax.models.gam.model import (
+    GAM,
+    init,
+    loss,
+    param_counts,
+    stack_blocks,
+    unstack_blocks,
+)
 
 __all__ = [
     "CONFIG_NAMES",
@@ -40,6 +47,8 @@ __all__ = [
     "loss",
     "lr_labels",
     "param_counts",
+    "stack_blocks",
     "stop_frozen",
     "trainable_mask",
+    "unstack_blocks",
 ]

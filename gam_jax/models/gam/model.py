@@ -28,6 +28,7 @@ import numpy as np
 
 from gam_jax.batch import FIELDS, MODEL_FIELDS, OPTIONAL, resolve
 from gam_jax.models.da3 import DA3
+from gam_jax.models.da3 import scan as da3_scan
 from gam_jax.models.gam import losses
 from gam_jax.models.gam.action_head import ActionHead
 from gam_jax.models.gam.config import GAMConfig
@@ -389,6 +390,20 @@ def init(config: GAMConfig, rng: jax.Array) -> dict:
 def loss(params: dict, batch: Mapping[str, Any], rng: jax.Array | None, config: GAMConfig):
     """``GAM(config).loss``; ``functools.partial(loss, config=cfg)`` is (params, batch, rng)."""
     return GAM(config).loss(params, batch, rng)
+
+
+def stack_blocks(params: dict, config: GAMConfig) -> dict:
+    """GAM params (or a tree laid out like them) -> ``config.backbone.scan``'s layout.
+
+    Only ``da3/backbone/blocks_{i}`` move (into ``scan_{first}_{last}`` stacks, see
+    gam_jax.models.da3.scan); checkpoints and importers keep the per-block names.
+    """
+    return {**params, "da3": da3_scan.stack_blocks(params["da3"], config.backbone)}
+
+
+def unstack_blocks(params: dict, config: GAMConfig) -> dict:
+    """The inverse of :func:`stack_blocks` (before saving a checkpoint or a policy)."""
+    return {**params, "da3": da3_scan.unstack_blocks(params["da3"], config.backbone)}
 
 
 def param_counts(config: GAMConfig) -> dict[str, int]:

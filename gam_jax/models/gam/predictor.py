@@ -21,6 +21,7 @@ width, W predictor width, L language tokens, E language width, Tstep = V*N + 2.
 
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import flax.linen as nn
@@ -28,10 +29,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gam_jax.models.da3.remat import checkpoint_policy
+from gam_jax.models.da3.remat import remat
 from gam_jax.models.gam import rope
 from gam_jax.models.gam.blocks import Block
-from gam_jax.models.gam.config import GAMConfig
+from gam_jax.models.gam.config import GAMConfig, PredictorConfig
 from gam_jax.models.gam.embeddings import (
     TYPE_ACTION,
     TYPE_CLS,
@@ -80,6 +81,21 @@ def _concat_kv(parts: list[KV]) -> KV | None:
     )
 
 
+@functools.cache
+def _remat_layer(c: PredictorConfig):
+    """Block.layer as a pure function of one block's params under ``c.remat``: the whole
+    block (projections, attention, FFN) is one checkpointed call. A function of params
+    rather than a lifted Linen transform, so its recomputation can be pinned after the
+    cotangent (gam_jax.models.da3.remat). Without differentiation (the policy's cached
+    pass) it costs nothing."""
+    block = Block(c, parent=None)  # a free module, not a submodule of the caller
+
+    def layer(params, *args):
+        return block.apply({"params": params}, *args, method=Block.layer)
+
+    return remat(layer, c.remat)
+
+
 class Predictor(nn.Module):
     config: GAMConfig
 
@@ -92,12 +108,7 @@ class Predictor(nn.Module):
             self.language = LanguageEmbed(c)
         self.proprio_proj = TokenMLP(c.width, c.dtype)
         self.action_proj = TokenMLP(c.width, c.dtype)
-        block = Block
-        if c.remat != "none":
-            # The whole block (projections, attention, FFN) is one checkpointed call;
-            # without differentiation (the policy's cached pass) it costs nothing.
-            block = nn.remat(Block, policy=checkpoint_policy(c.remat), methods=["layer"])
-        self.blocks = [block(c, name=f"blocks_{i}") for i in range(c.depth)]
+        self.blocks = [Block(c, name=f"blocks_{i}") for i in range(c.depth)]
         out_init = nn.initializers.normal(0.02)
         dt = jnp.dtype(c.dtype)
         self.out_visual_norm = RMSNorm(c.norm_eps)
@@ -151,7 +162,11 @@ class Predictor(nn.Module):
             pre = None
             if prefix is not None:
                 pre = (prefix.k[i], prefix.v[i], prefix.steps, prefix.valid)
-            x, k, v = blk.layer(x, cos, sin, steps, keep, pre, None if cross is None else cross[i])
+            args = (x, cos, sin, steps, keep, pre, None if cross is None else cross[i])
+            if self.config.predictor.remat == "none" or self.is_initializing():
+                x, k, v = blk.layer(*args)
+            else:
+                x, k, v = _remat_layer(self.config.predictor)(blk.variables["params"], *args)
             ks.append(k)
             vs.append(v)
         return x, ks, vs

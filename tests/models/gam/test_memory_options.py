@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from gam_jax.models import gam
-from gam_jax.models.da3 import DA3Config, get_config, scan_segments, stack_blocks, unstack_blocks
+from gam_jax.models.da3 import DA3Config, get_config, scan_segments, unstack_blocks
+from gam_jax.models.da3.remat import remat
 from gam_jax.utils.config import from_dict, to_dict
 
 BF16 = jnp.bfloat16
@@ -118,12 +119,12 @@ def test_layout_mismatch_is_an_error(params, inputs):
     scan = gam.GAM(small_config(scan=True))
     with pytest.raises(ValueError, match="stack_blocks"):
         jax.eval_shape(scan.encode, params, inputs["images"])
-    stacked = {**params, "da3": stack_blocks(params["da3"], CFG.backbone)}
+    stacked = gam.stack_blocks(params, CFG)
     with pytest.raises(ValueError, match="unstack_blocks"):
         jax.eval_shape(gam.GAM(CFG).encode, stacked, inputs["images"])
-    back = unstack_blocks(stacked["da3"], CFG.backbone)
-    assert jax.tree.structure(back) == jax.tree.structure(params["da3"])
-    for a, b in zip(jax.tree.leaves(back), jax.tree.leaves(params["da3"]), strict=True):
+    back = gam.unstack_blocks(stacked, CFG)
+    assert jax.tree.structure(back) == jax.tree.structure(params)
+    for a, b in zip(jax.tree.leaves(back), jax.tree.leaves(params), strict=True):
         np.testing.assert_array_equal(a, b)
 
 
@@ -155,7 +156,7 @@ def _deep(model, inputs, grad: bool):
 
 def _scan_setup(params):
     scan_cfg = small_config(scan=True, remat="dots_saveable")
-    stacked = {**params, "da3": stack_blocks(params["da3"], scan_cfg.backbone)}
+    stacked = gam.stack_blocks(params, scan_cfg)
     return gam.GAM(CFG), gam.GAM(scan_cfg), stacked
 
 
@@ -177,7 +178,7 @@ def test_scan_with_remat_gradients_match_unrolled(params, inputs):
     loss, grads = _deep(plain, inputs, True)(params)
     loss_s, grads_s = _deep(scan, inputs, True)(stacked)  # remat inside the scan bodies
     assert abs(float(loss_s) - float(loss)) <= 1e-6 * abs(float(loss))
-    grads_s = {**grads_s, "da3": unstack_blocks(grads_s["da3"], CFG.backbone)}
+    grads_s = gam.unstack_blocks(grads_s, CFG)
     g = grads["da3"]["backbone"]
     assert float(jnp.abs(g["blocks_4"]["attn"]["qkv"]["kernel"]).max()) > 0
     assert float(jnp.abs(g["blocks_3"]["attn"]["qkv"]["kernel"]).max()) == 0  # frozen
@@ -273,3 +274,26 @@ def test_shallow_encoder_runs_in_bf16_from_bf16_params(params, inputs):
     tok = jax.jit(model.encode)(p_bf, inputs["images"])
     ref = jax.jit(gam.GAM(CFG).encode)(params, inputs["images"])
     assert rel(tok, ref) <= 5e-2
+
+
+def test_remat_lowers_compiled_temporaries():
+    """On CPU a plain jax.checkpoint per block leaves XLA's temporaries unchanged (it
+    merges or hoists the recomputation); remat() pins it after the cotangent."""
+
+    def block(w, x):
+        h = jnp.tanh(x @ w[0])  # (512, 1024): the activation remat should not keep
+        return x + jax.nn.softmax(h @ h.T, axis=-1) @ h @ w[1]
+
+    def temp_bytes(blk) -> int:
+        def loss(ws, x):
+            for w in ws:
+                x = blk(w, x)
+            return jnp.sum(x**2)
+
+        ws = [(jnp.zeros((128, 1024)), jnp.zeros((1024, 128)))] * 6
+        grad = jax.jit(jax.grad(loss)).lower(ws, jnp.zeros((512, 128))).compile()
+        return grad.memory_analysis().temp_size_in_bytes
+
+    none = temp_bytes(block)
+    assert temp_bytes(remat(block, "full")) < 0.5 * none
+    assert temp_bytes(remat(block, "dots_saveable")) < none
