@@ -37,15 +37,9 @@ def main():
     devs = jax.devices()
     out = {"devices": len(devs)}
     if scenario == "mesh_equal":
-        # One step on (data 2, fsdp 4) vs one device, same data and init.
-        # Adam's first update is ~lr * sign(g): an eps far below the gradients' round-off
-        # (1e-6 vs |g| ~ 1e-7 on some entries) would turn reduction-order noise into
-        # lr-sized differences; eps 1e-3 keeps the comparison about the step's math.
-        base = dict(
-            steps=1,
-            checkpoint=C.CheckpointConfig(every=1, async_save=False),
-            optim=C.OptimConfig(lr=1e-3, eps=1e-3),
-        )
+        # One step on (data 2, fsdp 4) vs one device, same data and init (tiny's Adam eps
+        # 1e-3 keeps the comparison about the step's math, see tiny.train_config).
+        base = dict(steps=1, checkpoint=C.CheckpointConfig(every=1, async_save=False))
         sharded = tiny.train_config(
             f"{workdir}/mesh", mesh=C.MeshConfig(data=2, fsdp=4, min_shard_mb=0), **base
         )
@@ -69,7 +63,6 @@ def main():
             steps=4,
             mesh=C.MeshConfig(data=1, fsdp=8, min_shard_mb=0),
             checkpoint=ck,
-            optim=C.OptimConfig(lr=1e-3, eps=1e-3),  # see mesh_equal
         )
         first = train(big, stop_after=2)
         small = big.replace(mesh=C.MeshConfig(data=1, fsdp=2, min_shard_mb=0))

@@ -29,7 +29,8 @@ def model(depth_loss: bool = False) -> gam.GAMConfig:
 
 
 def train_config(workdir, *, depth_loss: bool = False, **kw) -> C.TrainConfig:
-    """Synthetic data, batch 8, fp32, checkpoints every 2 steps, no progress bar."""
+    """Synthetic data, batch 8, fp32, Adam lr 1e-3 eps 1e-3, checkpoints every 2 steps, no
+    progress bar."""
     base = dict(
         name="tiny",
         workdir=str(workdir),
@@ -39,7 +40,11 @@ def train_config(workdir, *, depth_loss: bool = False, **kw) -> C.TrainConfig:
         steps=4,
         checkpoint=C.CheckpointConfig(every=2, keep=3, async_save=False),
         log=C.LogConfig(every=1, progress=False, tensorboard=False),
-        optim=C.OptimConfig(lr=1e-3),
+        # Adam eps 1e-3: its first update is ~lr * sign(g), so an eps far below the
+        # gradients' round-off (|g| ~ 1e-7 on some entries) would turn reduction-order noise
+        # into lr-sized differences between meshes. One value for every test also keeps the
+        # step's HLO the same, so the session's compilation cache serves them all.
+        optim=C.OptimConfig(lr=1e-3, eps=1e-3),
     )
     base.update(kw)
     return C.TrainConfig(**base)
