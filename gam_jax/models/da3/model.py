@@ -26,6 +26,7 @@ from gam_jax.models.da3.remat import remat
 from gam_jax.models.da3.rope import global_positions, local_positions
 from gam_jax.models.da3.scan import Segment, is_stacked, scan_segments, stack_blocks
 from gam_jax.models.da3.vit import LN_EPS, Block, PatchEmbed, layer_norm
+from gam_jax.nn.sharding import constrain
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -388,9 +389,10 @@ class DA3:
         if c.is_global(i):
             pos = ctx.global_pos if rope else None
             y = fn(p, x.reshape(b, s * n, d), pos, ctx.key_valid, ctx.token_steps)
-            return y.reshape(b, s, n, d), local
+            # Block boundary: pinned to the trainer's batch axes (no-op outside training).
+            return constrain(y.reshape(b, s, n, d)), local
         pos = ctx.local_pos if rope else None
-        y = fn(p, x.reshape(b * s, n, d), pos, None, None).reshape(b, s, n, d)
+        y = constrain(fn(p, x.reshape(b * s, n, d), pos, None, None).reshape(b, s, n, d))
         return y, y
 
     def _scan_segment(self, seg: Segment, group: dict, state, ctx: _BlockInputs):

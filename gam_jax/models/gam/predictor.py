@@ -45,6 +45,7 @@ from gam_jax.models.gam.embeddings import (
     embed_init,
 )
 from gam_jax.models.gam.layers import RMSNorm
+from gam_jax.nn.sharding import constrain
 
 
 class KV(NamedTuple):
@@ -167,6 +168,7 @@ class Predictor(nn.Module):
                 x, k, v = blk.layer(*args)
             else:
                 x, k, v = _remat_layer(self.config.predictor)(blk.variables["params"], *args)
+            x = constrain(x)  # block boundary: batch axes of the trainer's mesh, if any
             ks.append(k)
             vs.append(v)
         return x, ks, vs
