@@ -28,14 +28,23 @@ def pytest_configure(config):
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
 
 
+# Directories whose conftest builds expensive session fixtures: one xdist group each, so
+# they are built once (the MJX worker run of tests/sim, the datasets of tests/data).
+SHARED_DIRS = ("sim", "data", "export", "models/da3")
+
+
 def pytest_collection_modifyitems(config, items):
-    # Under pytest-xdist (the default addopts run two workers, --dist loadgroup) a test
-    # directory is one group: the session fixtures of its conftest (the MJX worker run of
-    # tests/sim, the datasets of tests/data) are then built once, not once per worker.
+    # Under pytest-xdist (addopts: two workers, --dist loadgroup): a SHARED_DIRS directory
+    # is one group, any other module one group (its module fixtures built once), except
+    # tests/train, whose tests each compile their own trainer step and are spread singly.
     import pytest
 
     root = config.rootpath / "tests"
     for item in items:
-        if item.get_closest_marker("xdist_group") is None:
-            rel = item.path.parent.relative_to(root).as_posix()
-            item.add_marker(pytest.mark.xdist_group(rel if rel != "." else "tests"))
+        if item.get_closest_marker("xdist_group") is not None:
+            continue
+        rel = item.path.parent.relative_to(root).as_posix()
+        if rel == "train":
+            continue
+        shared = next((d for d in SHARED_DIRS if rel == d or rel.startswith(d + "/")), None)
+        item.add_marker(pytest.mark.xdist_group(shared or item.path.relative_to(root).as_posix()))

@@ -98,7 +98,6 @@ def test_sigterm_saves_a_restorable_checkpoint(tmp_path, t5_dir):
     assert resumed["start_step"] == stopped_at and resumed["step"] == stopped_at + 1
 
 
-@pytest.mark.slow  # not yet seen passing on this machine: run with -m slow
 def test_restore_onto_a_different_mesh(tmp_path):
     out = run_worker("restore_mesh", tmp_path)
     assert out["second_start"] == 2

@@ -19,7 +19,6 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.mark.slow  # not yet seen passing on this machine: run with -m slow
 def test_two_processes_match_one_process_with_8_devices(tmp_path, t5_dir):
     opts = {"t5": t5_dir}
     one = run_worker("multiprocess", tmp_path / "one", opts, devices=8)
