@@ -12,7 +12,9 @@ or a reference GAM training checkpoint (``.pt``), both read by
 (success per task, per perturbation axis and level, per both, mean episode length),
 ``rollouts.mp4`` (a grid of the first ``video_envs`` episodes, green frame = success) and
 ``rollouts.png`` (its last frame) into ``--out``. Deterministic given ``--seed``. At most
-``--num-envs`` worlds run together, never more than there are episodes.
+``--num-envs`` worlds run together, never more than there are episodes. Prints the success
+table (one row per task, one column per suite: ``nominal``, ``camera:3``, ...; see
+:mod:`gam_jax.sim.report`, which ``launch/pretrain.py``'s final evaluation shares).
 """
 
 from __future__ import annotations
@@ -108,9 +110,7 @@ def make_policy(args: Args, control, num_envs: int):
 
 
 def main(args: Args) -> int:
-    import numpy as np
-
-    from gam_jax.sim import assets, evaluator, video
+    from gam_jax.sim import assets, evaluator, report
     from gam_jax.sim.controller import ControlConfig
     from gam_jax.sim.scene import SceneConfig
     from gam_jax.utils.cli import user_errors
@@ -146,36 +146,14 @@ def main(args: Args) -> int:
         video_envs=cfg.video_envs,
         video_size=args.video_size,
     )
-    results = evaluator.run(env, policy, cfg)
-    summary = evaluator.summarize(results)
-    out = Path(args.out)
-    report = {
+    extra = {
         "checkpoint": args.checkpoint,
         "args": dataclasses.asdict(args),
-        "num_envs": num_envs,
-        "image_size": image_size,
-        "chunk": chunk,
-        **summary,
-        "seconds": time.time() - t0,
-        **evaluator.environment_info(),
+        "build_seconds": time.time() - t0,  # MJX-Warp model, renderer (and its kernels)
     }
-    evaluator.write_json(out / "report.json", report)
-    frames = results.get("frames")
-    if frames is not None and len(frames):
-        ok = results["video_success"]
-        border = np.where(ok[:, None], np.array(video.GREEN), np.array(video.RED)).astype(np.uint8)
-        tiles = np.stack([video.grid(f, border=border) for f in frames])
-        video.write_mp4(out / "rollouts.mp4", tiles, fps=env_cfg.control.control_hz)
-        video.write_png(out / "rollouts.png", tiles[-1])
-    print(
-        f"success {summary['success']:.3f} over {summary['episodes']} episodes "
-        f"(mean length {summary['mean_length']:.1f} steps)"
-    )
-    for name, r in summary["per_task"].items():
-        print(f"  {name:24s} {r['success']:.3f}  ({r['episodes']} episodes)")
-    for axis, levels in summary["per_perturbation"].items():
-        print(f"  {axis:12s} " + "  ".join(f"L{k}: {v:.3f}" for k, v in levels.items()))
-    print(f"report: {out / 'report.json'}")
+    rep = report.evaluate(env, policy, cfg, args.out, extra=extra)
+    print("\n".join(report.summary_lines(rep)))
+    print(f"report: {rep['files']['report']}")
     return 0
 
 

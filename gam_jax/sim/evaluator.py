@@ -149,12 +149,17 @@ def run(env, policy, cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
     failed = np.zeros(n, bool)
     frames_out = None
     record = cfg.video_envs > 0 and env.video_envs > 0
+    # The bar counts control steps (a batch's step limit each), so one long batch still
+    # moves; a batch that finishes early adds the steps it did not need.
+    limits = tasks.max_steps_table()
+    batch_limits = [int(limits[plan.task[s : s + N]].max()) for s in range(0, n, N)]
     bar = tqdm(
-        total=n,
+        total=sum(-(-b // cfg.chunk) * cfg.chunk for b in batch_limits),
         desc=f"evaluate {getattr(policy, 'name', 'policy')}",
-        unit="ep",
+        unit="step",
         disable=not progress,
     )
+    finished = 0
     for start in range(0, n, N):
         idx = np.arange(start, start + N)
         real = idx < n
@@ -186,6 +191,8 @@ def run(env, policy, cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
             if rec:
                 frames.append(np.asarray(fr))
             steps += cfg.chunk
+            bar.update(cfg.chunk)
+            bar.set_postfix_str(f"{finished}/{n} episodes", refresh=False)
         success[idx[real]] = np.asarray(s.success)[real]
         length[idx[real]] = np.where(
             np.asarray(s.length) > 0, np.asarray(s.length), np.asarray(s.t)
@@ -196,7 +203,9 @@ def run(env, policy, cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
             frames_out = np.concatenate(frames, 0)[:, :k]
             video_success = np.asarray(s.success)[:k]
             video_episodes = idx[:k]
-        bar.update(int(real.sum()))
+        finished += int(real.sum())
+        bar.update(-(-limit // cfg.chunk) * cfg.chunk - steps)
+        bar.set_postfix_str(f"{finished}/{n} episodes")
     bar.close()
     out = {
         "task": plan.task,

@@ -1,0 +1,169 @@
+"""One evaluation, start to files: rollouts, ``report.json``, the video grid, the success table.
+
+    from gam_jax.sim import report
+    rep = report.evaluate(env, policy, cfg, out="runs/eval", extra={"checkpoint": "expert"})
+    print(report.success_table(rep["suites"]))
+
+``launch/evaluate.py`` and the final evaluation of ``launch/pretrain.py``
+(:func:`gam_jax.train.evaluation.final_evaluation`) both go through :func:`evaluate`, so their
+``report.json``, ``rollouts.mp4`` and ``rollouts.png`` have one layout.
+
+A *suite* here is one perturbation setting of the task suite: ``nominal`` (no perturbation)
+or ``AXIS:LEVEL`` (e.g. ``camera:3``); its success rate is over all episodes of all its
+tasks (every task has the same number of episodes, so this is also the mean over tasks).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gam_jax.sim import evaluator, perturb, tasks
+
+NOMINAL = "nominal"
+
+
+def suite_name(axis: int, level: int) -> str:
+    """``nominal`` for the unperturbed scene, else ``AXIS:LEVEL`` (``camera:3``)."""
+    if axis == perturb.NONE or level == 0:
+        return NOMINAL
+    return f"{perturb.AXES[axis]}:{level}"
+
+
+def suite_rates(results: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Success per suite, over all its tasks and per task.
+
+    Args:
+      results: :func:`gam_jax.sim.evaluator.run`'s per-episode arrays (``task``, ``axis``,
+        ``level``, ``success``; all (N,)).
+
+    Returns:
+      ``{suite: {"axis", "level", "success_rate", "episodes", "per_task": {task: rate}}}``
+      in the plan's order (nominal first).
+    """
+    task, axis, level = (np.asarray(results[k]) for k in ("task", "axis", "level"))
+    success = np.asarray(results["success"], bool)
+    out: dict[str, dict[str, Any]] = {}
+    seen = dict.fromkeys(zip(axis.tolist(), level.tolist(), strict=True))  # plan order
+    for a, lv in seen:
+        m = (axis == a) & (level == lv)
+        per_task = {
+            tasks.TASK_NAMES[t]: float(success[m & (task == t)].mean())
+            for t in dict.fromkeys(task[m].tolist())
+        }
+        out[suite_name(a, lv)] = {
+            "axis": "none" if a == perturb.NONE else perturb.AXES[a],
+            "level": int(lv),
+            "success_rate": float(success[m].mean()),
+            "episodes": int(m.sum()),
+            "per_task": per_task,
+        }
+    return out
+
+
+def success_table(suites: dict[str, dict[str, Any]]) -> str:
+    """A text table: one row per task, one column per suite, then the suite means.
+
+    Rates are percentages of that task's episodes; a task a suite did not run shows ``-``.
+    The last rows are each suite's success over all its episodes and the episode count.
+    """
+    names = list(suites)
+    task_names = list(dict.fromkeys(t for s in suites.values() for t in s["per_task"]))
+    width = max([len("task"), len("all tasks"), *map(len, task_names)])
+    cols = [max(len(n), 7) for n in names]
+
+    def row(label: str, cells: list[str]) -> str:
+        return "  ".join(
+            [label.ljust(width), *(c.rjust(w) for c, w in zip(cells, cols, strict=True))]
+        )
+
+    def pct(x: float | None) -> str:
+        return "-" if x is None or math.isnan(x) else f"{100 * x:.0f}%"
+
+    lines = [row("task", names), row("-" * width, ["-" * w for w in cols])]
+    for t in task_names:
+        lines.append(row(t, [pct(suites[n]["per_task"].get(t)) for n in names]))
+    lines.append(row("-" * width, ["-" * w for w in cols]))
+    lines.append(row("all tasks", [pct(suites[n]["success_rate"]) for n in names]))
+    lines.append(row("episodes", [str(suites[n]["episodes"]) for n in names]))
+    return "\n".join(lines)
+
+
+def write_rollouts(results: dict[str, Any], out: str | Path, fps: float) -> dict[str, str]:
+    """``rollouts.mp4`` (the filmed episodes as a grid, green frame = success, red =
+    failure) and ``rollouts.png`` (its last frame) in ``out``; ``{}`` when nothing was
+    filmed. Returns ``{"video": path, "still": path}``; without PyAV (``av``) only the
+    still, with ``"video_error"`` saying why."""
+    from gam_jax.sim import video
+
+    frames = results.get("frames")
+    if frames is None or not len(frames):
+        return {}
+    ok = np.asarray(results["video_success"], bool)
+    border = np.where(ok[:, None], np.array(video.GREEN), np.array(video.RED)).astype(np.uint8)
+    tiles = np.stack([video.grid(f, border=border) for f in frames])
+    out = Path(out)
+    files = {"still": str(video.write_png(out / "rollouts.png", tiles[-1]))}
+    try:
+        files["video"] = str(video.write_mp4(out / "rollouts.mp4", tiles, fps=fps))
+    except ImportError as e:  # PyAV missing (e.g. a bare GPU image): the still still comes
+        files["video_error"] = f"no rollouts.mp4: {e} (pip install av)"
+    return files
+
+
+def evaluate(
+    env,
+    policy,
+    cfg: evaluator.EvalConfig,
+    out: str | Path,
+    *,
+    extra: dict[str, Any] | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Runs ``cfg``'s episodes and writes ``out/report.json`` and the rollout video.
+
+    Args:
+      env: a :class:`gam_jax.sim.env.BatchedEnv` (``video_envs`` > 0 to film).
+      policy: a :mod:`gam_jax.sim.policies` adapter.
+      cfg: what to evaluate.
+      out: output directory.
+      extra: entries put first in the report (checkpoint, arguments, ...).
+
+    Returns:
+      The report: ``extra``, ``num_envs``, ``image_size``, ``chunk``, the fields of
+      :func:`gam_jax.sim.evaluator.summarize`, ``suites`` (:func:`suite_rates`),
+      ``seconds``, ``files`` (report, video, still) and :func:`environment_info`'s
+      versions and device.
+    """
+    out = Path(out)
+    t0 = time.time()
+    results = evaluator.run(env, policy, cfg, progress=progress)
+    files = {"report": str(out / "report.json")}
+    files.update(write_rollouts(results, out, fps=env.config.control.control_hz))
+    report = {
+        **(extra or {}),
+        "num_envs": env.num_envs,
+        "image_size": env.config.image_size,
+        "chunk": cfg.chunk,
+        **evaluator.summarize(results),
+        "suites": suite_rates(results),
+        "seconds": time.time() - t0,
+        "files": files,
+        **evaluator.environment_info(),
+    }
+    evaluator.write_json(out / "report.json", report)
+    return report
+
+
+def summary_lines(report: dict[str, Any]) -> list[str]:
+    """The console summary of a report: overall success, the table, the mean lengths."""
+    lines = [
+        f"success {report['success']:.3f} over {report['episodes']} episodes "
+        f"(mean length {report['mean_length']:.1f} steps, {report['unstable']} unstable)",
+        success_table(report["suites"]),
+    ]
+    return lines
