@@ -1,6 +1,7 @@
 """Train GAM: pretraining on the RLDS mixture, or the offline demo.
 
     python launch/pretrain.py                                  # the demo preset (CPU, minutes)
+    python launch/pretrain.py --preset first-hour-gpu          # from scratch to success (GPU)
     python launch/pretrain.py --preset gam-giant-pretrain \\
         --data.data-dir /data/rlds --init.da3 /ckpt/track4world_da3.pth --workdir runs/giant
     python launch/pretrain.py --preset demo --steps 50 --model.predictor.depth 1
@@ -8,13 +9,19 @@
 Every field of ``gam_jax.train.TrainConfig`` overrides from the command line
 (``--help`` lists them). The run resumes by itself from the newest checkpoint in
 ``--workdir``; SIGTERM / SIGINT save a checkpoint and exit. With no dataset in
-``--data.data-dir``, the demo preset first writes scripted-expert demonstrations there
-(``launch/make_demos.py``). Multi-host: run one process per host (SLURM and TPU pods are
-detected; elsewhere set GAM_COORDINATOR, GAM_NUM_PROCESSES, GAM_PROCESS_ID).
+``--data.data-dir``, the demo presets first write scripted-expert demonstrations there
+(``launch/make_demos.py``, sized by ``--demos.*``). With ``--eval.final`` (on in the demo
+presets) the newest policy directory is then evaluated in the MJX simulator, nominal and
+under ``--eval.final-perturb`` (default ``camera:3``): a success table per task and suite is
+printed and ``WORKDIR/eval/`` gets ``report.json``, ``rollouts.mp4`` and ``rollouts.png``.
+``WORKDIR/plots/loss.png`` is the loss curve and ``WORKDIR/report.json`` the wall time of
+each stage, the success per suite and the files. Multi-host: run one process per host (SLURM
+and TPU pods are detected; elsewhere set GAM_COORDINATOR, GAM_NUM_PROCESSES, GAM_PROCESS_ID).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -22,8 +29,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-# Demonstrations written for the demo preset when its dataset is missing.
-DEMO_EPISODES, DEMO_ENVS, DEMO_RENDER = 6, 30, 64
 
 
 def split_preset(argv: list[str], default: str) -> tuple[str, list[str]]:
@@ -70,25 +75,26 @@ def parse(argv: list[str], default_preset: str = "demo"):
     return cfg, preset
 
 
-def ensure_demo_data(cfg) -> None:
-    """Writes the simulator's expert demonstrations if the demo dataset is missing."""
+def ensure_demo_data(cfg) -> bool:
+    """Writes the simulator's expert demonstrations if the demo dataset is missing;
+    whether it wrote them."""
     mix = cfg.data.mixture
     names = [s.name for s in mix.specs()]
     root = Path(cfg.data.data_dir).expanduser()
     if names != ["gam_sim"] or (root / "gam_sim").exists():
-        return
-    render = max(DEMO_RENDER, cfg.model.image_size)
+        return False
+    demos = cfg.demos
     cmd = [
         sys.executable,
         str(ROOT / "launch" / "make_demos.py"),
         "--out",
         str(root),
         "--episodes",
-        str(DEMO_EPISODES),
+        str(demos.episodes),
         "--num-envs",
-        str(DEMO_ENVS),
+        str(demos.num_envs),
         "--image-size",
-        str(render),
+        str(max(demos.image_size, cfg.model.image_size)),
     ]
     print(
         f"no dataset gam_sim in {root}: writing expert demonstrations\n  {' '.join(cmd)}",
@@ -99,9 +105,18 @@ def ensure_demo_data(cfg) -> None:
     # not share its memory.
     subprocess.run(cmd, check=True)
     print(f"demonstrations written in {time.time() - t0:.0f} s", flush=True)
+    return True
 
 
-def report(summary: dict) -> None:
+def report(
+    summary: dict,
+    evaluation: dict | None = None,
+    stages: dict[str, float] | None = None,
+    plots: dict[str, str] | None = None,
+    cpu: dict[str, float] | None = None,
+) -> None:
+    """Prints what the run did and where everything went (``stages`` / ``cpu``: wall and
+    CPU seconds per stage)."""
     print()
     if summary.get("stopped"):
         print(
@@ -116,13 +131,76 @@ def report(summary: dict) -> None:
             f"loss {first:.4f} (step {summary['loss_steps'][0]}) -> {last:.4f} "
             f"(step {summary['loss_steps'][-1]})"
         )
+    if evaluation is not None:
+        from gam_jax.sim import report as sim_report
+
+        reused = " (reused: same policy and settings)" if evaluation.get("reused") else ""
+        print(f"\nsimulator success of {evaluation['checkpoint']}{reused}")
+        print("\n".join(sim_report.summary_lines(evaluation)))
+        print()
     print(f"checkpoints   {summary['checkpoints']}")
     if summary.get("policy"):
         print(f"policy        {summary['policy']}")
         print(f"  evaluate:   python launch/evaluate.py {summary['policy']} --episodes 10")
     if summary.get("tensorboard"):
         print(f"tensorboard   tensorboard --logdir {summary['tensorboard']}")
+    if evaluation is not None:
+        files = evaluation["files"]
+        print(f"eval report   {files['report']}")
+        if "video" in files:
+            print(f"rollouts      {files['video']}")
+        if "still" in files:
+            print(f"last frame    {files['still']}")
+        if "video_error" in files:
+            print(f"              {files['video_error']}")
+    for name, path in (plots or {}).items():
+        print(f"plot          {path}  ({name})")
     print(f"summary       {summary['workdir']}/summary.json")
+    if stages:
+        times = ", ".join(f"{k} {v / 60:.1f}" for k, v in stages.items())
+        print(f"wall time     {sum(stages.values()) / 60:.1f} min ({times})")
+    if cpu:
+        print(f"CPU time      {sum(cpu.values()) / 60:.1f} min on {os.cpu_count()} cores")
+
+
+def final_evaluation(cfg, summary: dict) -> dict | None:
+    """The final MJX evaluation of the run's newest policy (``cfg.eval.final``), or None
+    when it is off, the run stopped early or wrote no policy directory."""
+    if not cfg.eval.final or summary.get("stopped") or not summary.get("policy"):
+        return None
+    from gam_jax.train.evaluation import final_evaluation as evaluate
+
+    n = cfg.eval.final_episodes
+    print(
+        f"\nfinal evaluation: {n} episode{'s' * (n != 1)} per task of '{cfg.eval.final_suite}', "
+        f"nominal + {list(cfg.eval.final_perturb)}; building the simulator (MJX-Warp compiles "
+        "its kernels on first use)",
+        flush=True,
+    )
+    return evaluate(cfg, summary["policy"], Path(summary["workdir"]) / "eval")
+
+
+def write_plots(summary: dict) -> dict[str, str]:
+    """``WORKDIR/plots/loss.png`` from the summary's per-step losses; a resumed run that
+    trained no step keeps the one it has ({} when there is none)."""
+    from gam_jax.train.plots import loss_curve
+
+    path = Path(summary["workdir"]) / "plots" / "loss.png"
+    if summary["losses"]:
+        loss_curve(summary["loss_steps"], summary["losses"], path)
+    return {"loss curve": str(path)} if path.exists() else {}
+
+
+def cpu_seconds() -> float:
+    """CPU time (user + system) of this process and its finished children: the stage
+    times' load-independent twin (a loaded host stretches wall time, not CPU time)."""
+    import resource
+
+    own, kids = (
+        resource.getrusage(resource.RUSAGE_SELF),
+        resource.getrusage(resource.RUSAGE_CHILDREN),
+    )
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def main(argv: list[str] | None = None, default_preset: str = "demo") -> int:
@@ -134,18 +212,46 @@ def main(argv: list[str] | None = None, default_preset: str = "demo") -> int:
     from gam_jax.train import distributed
 
     distributed.initialize()
+    stages: dict[str, float] = {}  # wall seconds per stage
+    cpu: dict[str, float] = {}  # CPU seconds per stage
+
+    def timed(name: str, t0: float, c0: float) -> None:
+        stages[name], cpu[name] = time.time() - t0, cpu_seconds() - c0
+
+    t0, c0 = time.time(), cpu_seconds()
     with cli.user_errors():
         cfg, _ = parse(argv, default_preset)
-        if cfg.source == "rlds":
-            ensure_demo_data(cfg)
+        if cfg.source == "rlds" and ensure_demo_data(cfg):
+            timed("demonstrations", t0, c0)
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     from gam_jax.train import train
 
+    t0, c0 = time.time(), cpu_seconds()
     summary = train(cfg)
+    timed("training", t0, c0)
     import jax
 
-    if jax.process_index() == 0:
-        report(summary)
+    if jax.process_index() != 0:
+        return 0
+    t0, c0 = time.time(), cpu_seconds()
+    evaluation = final_evaluation(cfg, summary)
+    if evaluation is not None:
+        timed("evaluation", t0, c0)
+    plots = write_plots(summary)
+    record = {
+        "config": cfg.name,
+        "step": summary["step"],
+        "stages_s": stages,
+        "stages_cpu_s": cpu,
+        "cpu_count": os.cpu_count(),
+        "loadavg_end": list(os.getloadavg()),
+        "policy": summary.get("policy"),
+        "suites": None if evaluation is None else evaluation["suites"],
+        "files": {**({} if evaluation is None else evaluation["files"]), **plots},
+    }
+    path = Path(summary["workdir"]) / "report.json"
+    path.write_text(json.dumps(record, indent=1) + "\n")
+    report(summary, evaluation, stages, plots, cpu)
     return 0
 
 

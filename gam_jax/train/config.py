@@ -9,7 +9,8 @@ the command line a data geometry value that disagrees with the model is an error
 both fields (:func:`check_geometry_overrides`).
 
 Presets (:func:`get_config`): ``gam-giant-pretrain`` (the paper), ``gam-giant-posttrain``
-(the reference's post-training recipe) and ``demo`` (gam-small, minutes on a CPU).
+(the reference's post-training recipe), ``demo`` (gam-small, minutes on a CPU, ending in a
+simulator evaluation) and ``first-hour-gpu`` (the demo loop from scratch on one GPU).
 """
 
 from __future__ import annotations
@@ -166,24 +167,81 @@ class LogConfig:
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
-    """Periodic evaluation in the MJX simulator on the training accelerators."""
+    """MJX evaluation on the training accelerators: periodic (during training) and final
+    (``launch/pretrain.py``, after the last checkpoint)."""
 
     every: int = 0
-    """Every this many steps (0: off)."""
+    """Periodic: every this many steps (0: off)."""
     suite: str = "all"
-    """Task suite or comma-separated task names."""
+    """Periodic: task suite or comma-separated task names."""
     episodes: int = 2
-    """Episodes per task."""
+    """Periodic: nominal episodes per task."""
     num_envs: int = 20
-    """Worlds simulated together."""
+    """Worlds simulated together (periodic and final; never more than there are episodes)."""
+    final: bool = False
+    """After training, evaluate the newest policy directory on ``final_suite`` (nominal
+    and ``final_perturb``), write ``WORKDIR/eval/`` and print the success table
+    (``launch/pretrain.py`` only; skipped when the run stopped early)."""
+    final_suite: str = "all"
+    """Final: task suite or comma-separated task names."""
+    final_episodes: int = 2
+    """Final: episodes per task and per suite (nominal, each level of ``final_perturb``)."""
+    final_perturb: tuple[str, ...] = ("camera:3",)
+    """Final: perturbation suites beside the nominal one, ``axis:L[,L...]`` (``()``: only
+    nominal)."""
+    final_video_envs: int = 8
+    """Final: episodes of the first batch filmed into ``rollouts.mp4`` (0: no video)."""
+    final_video_size: int = 128
+    """Final: side of each filmed tile in pixels (rendered apart from the policy's
+    cameras: on a CPU it costs about as much per pixel)."""
+    final_seed: int = 1
+    """Final: base seed of the episodes' scenes (the demonstrations use seed 0; keep it
+    different so the policy is judged on scenes it was not trained on)."""
 
     def __post_init__(self):
-        for f in ("every",):
-            if getattr(self, f) < 0:
-                _bad(self, f, "must be >= 0")
+        for f in ("every", "final_video_envs"):
+            if not isinstance(getattr(self, f), int) or getattr(self, f) < 0:
+                _bad(self, f, "must be an int >= 0")
+        for f in ("episodes", "num_envs", "final_episodes", "final_video_size"):
+            if not isinstance(getattr(self, f), int) or getattr(self, f) < 1:
+                _bad(self, f, "must be an int >= 1")
+        if not (self.every or self.final):
+            return  # no simulator needed (it imports MuJoCo; clusters may not have it)
+        # The simulator's own checks (task and axis names, levels 1..5), here so that a
+        # typo fails before training, not after it. Imports MuJoCo, not MJX-Warp.
+        from gam_jax.sim import evaluator
+
+        for f in ("suite", "final_suite"):
+            try:
+                evaluator.EvalConfig(suite=getattr(self, f))
+            except ValueError as e:
+                raise ValueError(f"EvalConfig.{f}: {e}") from None
+        try:
+            evaluator.parse_perturbations(tuple(self.final_perturb))
+        except ValueError as e:
+            raise ValueError(f"EvalConfig.final_perturb: {e}") from None
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoConfig:
+    """The simulator's scripted-expert demonstrations that ``launch/pretrain.py`` writes
+    into ``data.data_dir`` first when the mixture is ``gam_sim`` alone and that dataset is
+    missing (``launch/make_demos.py``, in a subprocess)."""
+
+    episodes: int = 6
+    """Attempts per task (failed expert attempts are not written)."""
+    num_envs: int = 30
+    """Worlds simulated together."""
+    image_size: int = 64
+    """Rendered camera side; the model's image size when that is larger (the data
+    pipeline crops and resizes to the model's)."""
+
+    def __post_init__(self):
         for f in ("episodes", "num_envs"):
-            if getattr(self, f) < 1:
-                _bad(self, f, "must be >= 1")
+            if not isinstance(getattr(self, f), int) or getattr(self, f) < 1:
+                _bad(self, f, "must be an int >= 1")
+        if not isinstance(self.image_size, int) or self.image_size < 8:
+            _bad(self, "image_size", "must be an int >= 8")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -223,6 +281,7 @@ class TrainConfig:
     checkpoint: CheckpointConfig = dataclasses.field(default_factory=CheckpointConfig)
     log: LogConfig = dataclasses.field(default_factory=LogConfig)
     eval: EvalConfig = dataclasses.field(default_factory=EvalConfig)
+    demos: DemoConfig = dataclasses.field(default_factory=DemoConfig)
     init: InitConfig = dataclasses.field(default_factory=InitConfig)
     t5: str = "random"
     """Instruction encoder: a HF T5 directory or hub id (paper: google-t5/t5-base), or
@@ -333,14 +392,66 @@ def _demo() -> TrainConfig:
         model=model,
         data=with_model_geometry(data, model),
         batch_size=8,
-        steps=300,
+        steps=100,
         optim=OptimConfig(lr=1e-4, lr_mult_predictor=3.0, lr_mult_action_head=3.0),
-        checkpoint=CheckpointConfig(every=100, keep=2),
-        log=LogConfig(every=10, depth_image_every=100),
+        checkpoint=CheckpointConfig(every=50, keep=2),
+        log=LogConfig(every=10, depth_image_every=50),
+        # The first-hour loop ends in the simulator: 1 episode per task, nominal and with
+        # the camera moved (level 3), all 20 in one batch (on a CPU the physics of a control
+        # step costs about the same for 1 and 40 worlds; rendering grows with the worlds).
+        # Sized, like steps and demos, for <= 15 minutes on 2 cores (docs/training.md).
+        eval=EvalConfig(final=True, final_episodes=1, num_envs=20, final_video_size=96),
+        demos=DemoConfig(episodes=3, num_envs=30, image_size=56),
         t5="random",
         on_nonfinite="stop",
     )
     return cfg
+
+
+def _first_hour_gpu() -> TrainConfig:
+    """The demo loop sized for one GPU and one 10-minute call, from scratch (no DA3
+    weights): everything but DA3's patch embedding and block 0 trains (split layer 0), 84
+    px, 400 demonstrations, batch 64, 3000 steps, 10 evaluation episodes per task and suite.
+    docs/training.md ("The first hour") says why."""
+    demo = _demo()
+    model = gam.get_config("gam-small", image_size=84, history=2, chunk=8)
+    bb = dataclasses.replace(model.backbone, split_layer=0)
+    model = model.replace(backbone=bb, predictor=demo.model.predictor)
+    data = dataclasses.replace(
+        demo.data,
+        data_dir="runs/first_hour_data",
+        shuffle_buffer=5000,
+        episode_buffer=32,
+        interleave=16,
+        parallel=-1,
+        deterministic=False,
+        resume="reseed",
+    )
+    return demo.replace(
+        name="first-hour-gpu",
+        workdir="runs/first-hour-gpu",
+        model=model,
+        data=with_model_geometry(data, model),
+        batch_size=64,
+        steps=3000,
+        # One learning rate for everything: all of it starts from random weights.
+        optim=dataclasses.replace(
+            demo.optim,
+            lr=3e-4,
+            lr_mult_predictor=1.0,
+            lr_mult_action_head=1.0,
+            schedule="cosine",
+            warmup_steps=200,
+            final_lr_fraction=0.05,
+            weight_decay=0.01,
+        ),
+        checkpoint=CheckpointConfig(every=1000, keep=1),
+        log=LogConfig(every=50, depth_image_every=1000),
+        eval=EvalConfig(
+            final=True, final_episodes=10, num_envs=200, final_video_envs=16, final_video_size=128
+        ),
+        demos=DemoConfig(episodes=40, num_envs=200, image_size=96),
+    )
 
 
 def _giant_pretrain() -> TrainConfig:
@@ -416,6 +527,7 @@ def _giant_posttrain() -> TrainConfig:
 
 _PRESETS = {
     "demo": _demo,
+    "first-hour-gpu": _first_hour_gpu,
     "gam-giant-pretrain": _giant_pretrain,
     "gam-giant-posttrain": _giant_posttrain,
 }
@@ -433,6 +545,7 @@ __all__ = [
     "REMAT",
     "AugmentConfig",
     "CheckpointConfig",
+    "DemoConfig",
     "EvalConfig",
     "InitConfig",
     "LogConfig",

@@ -29,6 +29,13 @@ script, see :mod:`gam_jax.sim.cli`). Everything the trainer writes is committed 
 flush and leave with ``os._exit``; tests run such a training in a subprocess
 (``tests/train/_eval_worker.py``), never inside pytest.
 
+Final evaluation (:func:`final_evaluation`, ``TrainConfig.eval.final``): after training,
+``launch/pretrain.py`` loads the newest policy directory the trainer wrote (the file a user
+would evaluate, not the in-memory state) and runs :func:`gam_jax.sim.report.evaluate` on
+``eval.final_episodes`` episodes per task of ``eval.final_suite``, nominal and under each
+``eval.final_perturb`` setting, with scenes drawn from ``eval.final_seed``; it writes
+``WORKDIR/eval/{report.json, rollouts.mp4, rollouts.png}`` as ``launch/evaluate.py`` does.
+
 Layering: this module sits at the top of ``gam_jax.train`` (beside ``trainer.py``, which
 imports it lazily and only when ``eval.every > 0``); it imports ``gam_jax.sim`` and
 ``gam_jax.policy``, and the MJX-Warp environment only when the first evaluation runs.
@@ -39,6 +46,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -60,6 +68,79 @@ def sim_config(cfg: TrainConfig) -> sim_eval.EvalConfig:
         seed=cfg.seed,
         video_envs=0,
     )
+
+
+def final_sim_config(cfg: TrainConfig, num_envs: int | None = None) -> sim_eval.EvalConfig:
+    """The simulator's settings of the final evaluation; ``num_envs`` (the batch, when
+    known) caps the filmed episodes."""
+    e = cfg.eval
+    video = e.final_video_envs if num_envs is None else min(e.final_video_envs, num_envs)
+    return sim_eval.EvalConfig(
+        suite=e.final_suite,
+        episodes=e.final_episodes,
+        perturb=tuple(e.final_perturb),
+        chunk=cfg.model.chunk,
+        seed=e.final_seed,
+        video_envs=video,
+    )
+
+
+def final_evaluation(
+    cfg: TrainConfig, policy_dir: str | Path, out: str | Path, *, progress: bool = True
+) -> dict:
+    """Evaluates a run's policy directory in the simulator; returns the report.
+
+    Args:
+      cfg: the run config (``cfg.eval`` says what to evaluate, ``cfg.model`` the camera
+        side and chunk).
+      policy_dir: a ``policy_STEP`` directory of the run.
+      out: where ``report.json``, ``rollouts.mp4`` and ``rollouts.png`` go.
+
+    A report of the same policy directory and settings already in ``out`` is returned as
+    it is (``"reused": True``): running a finished command again does not re-simulate.
+    """
+    import json
+
+    from gam_jax.policy import load_policy
+    from gam_jax.sim import report
+    from gam_jax.sim.cli import warp_verbosity
+    from gam_jax.sim.controller import ControlConfig
+    from gam_jax.sim.policies import GAMPolicy
+
+    sim_cfg = final_sim_config(cfg)
+    num_envs = sim_eval.batch_size(sim_cfg, cfg.eval.num_envs)
+    sim_cfg = final_sim_config(cfg, num_envs)
+    out, policy_dir = Path(out), Path(policy_dir)
+    extra = {
+        "checkpoint": str(policy_dir),
+        "run": cfg.name,
+        "eval_config": dataclasses.asdict(sim_cfg),
+        "video_size": cfg.eval.final_video_size,
+        # A policy directory rewritten by another run of the same workdir is not reused.
+        "policy_written": (policy_dir / "policy.json").stat().st_mtime,
+    }
+    old = out / "report.json"
+    if old.exists():
+        prev = json.loads(old.read_text())
+        if {k: prev.get(k) for k in extra} == json.loads(json.dumps(extra)):
+            return {**prev, "reused": True}
+    policy = load_policy(policy_dir, num_envs=num_envs)
+    control = ControlConfig()
+    warp_verbosity(False)
+    from gam_jax.sim.env import BatchedEnv, EnvConfig  # MJX-Warp: a slow import, last
+
+    env_cfg = EnvConfig(control=control, image_size=policy.config.image_size, depth=False)
+    t0 = time.time()
+    env = BatchedEnv(
+        env_cfg,
+        num_envs=num_envs,
+        render=True,
+        video_envs=sim_cfg.video_envs,
+        video_size=cfg.eval.final_video_size,
+    )
+    extra["build_seconds"] = time.time() - t0
+    adapter = GAMPolicy(policy, control, name=policy_dir.name)
+    return report.evaluate(env, adapter, sim_cfg, out, extra=extra, progress=progress)
 
 
 def policy_model_config(cfg: TrainConfig):

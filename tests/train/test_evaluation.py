@@ -94,6 +94,82 @@ def test_scalars_per_task_and_mean():
     }
 
 
+# ------------------------------------------------------------------- final evaluation
+def test_final_sim_config_follows_the_run():
+    cfg = tiny.train_config(
+        "/tmp/x",
+        eval=C.EvalConfig(final=True, final_suite="lift_can", final_episodes=3, final_seed=5),
+    )
+    s = evaluation.final_sim_config(cfg)
+    assert (s.suite, s.episodes, s.chunk, s.seed, s.perturb) == ("lift_can", 3, 4, 5, ("camera:3",))
+    assert s.video_envs == 8 and evaluation.final_sim_config(cfg, num_envs=6).video_envs == 6
+    # 3 episodes x (nominal + camera:3) on at most 20 worlds: one batch of 6.
+    assert sim_eval.batch_size(s, cfg.eval.num_envs) == 6
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(final_suite="lift_cup"), "EvalConfig.final_suite.*lift_cup"),
+        (dict(final_perturb=("camera:7",)), "EvalConfig.final_perturb.*1..5"),
+        (dict(final_perturb=("zoom",)), "EvalConfig.final_perturb.*zoom"),
+        (dict(final_episodes=0), "EvalConfig.final_episodes"),
+        (dict(final_video_envs=-1), "EvalConfig.final_video_envs"),
+    ],
+)
+def test_bad_final_settings_name_the_field(kw, match):
+    with pytest.raises(ValueError, match=match):
+        C.EvalConfig(final=True, **kw)
+
+
+def test_giant_presets_skip_the_final_evaluation():
+    assert C.get_config("demo").eval.final and C.get_config("first-hour-gpu").eval.final
+    assert not C.get_config("gam-giant-pretrain").eval.final
+    assert not C.get_config("gam-giant-posttrain").eval.final
+
+
+def test_suite_rates_and_table():
+    """Per suite (nominal, camera:3) over all its tasks and per task; the table's rows and
+    columns carry the same numbers as percentages."""
+    from gam_jax.sim import perturb, report
+
+    names = ["lift_can", "lift_can", "open_drawer", "open_drawer"]
+    cam = perturb.AXES.index("camera")
+    results = {
+        "task": tasks.task_ids(names * 2),
+        "axis": np.array([perturb.NONE] * 4 + [cam] * 4, np.int32),
+        "level": np.array([0] * 4 + [3] * 4, np.int32),
+        "success": np.array([1, 0, 1, 1, 0, 0, 1, 0], bool),
+    }
+    suites = report.suite_rates(results)
+    assert list(suites) == ["nominal", "camera:3"]
+    assert suites["nominal"]["success_rate"] == 0.75 and suites["nominal"]["episodes"] == 4
+    assert suites["camera:3"]["per_task"] == {"lift_can": 0.0, "open_drawer": 0.5}
+    assert (suites["camera:3"]["axis"], suites["camera:3"]["level"]) == ("camera", 3)
+    rows = {line.split()[0]: line.split()[1:] for line in report.success_table(suites).splitlines()}
+    assert rows["task"] == ["nominal", "camera:3"]
+    assert rows["lift_can"] == ["50%", "0%"] and rows["open_drawer"] == ["100%", "50%"]
+    assert rows["all"] == ["tasks", "75%", "25%"] and rows["episodes"] == ["4", "4"]
+
+
+def test_loss_curve_png(tmp_path):
+    from PIL import Image
+
+    from gam_jax.train import plots
+
+    steps = np.arange(1, 101)
+    losses = 5 * np.exp(-steps / 30) + 0.3
+    losses[10] = np.nan  # left out, not an error
+    path = plots.loss_curve(steps, losses, tmp_path / "plots" / "loss.png")
+    img = np.asarray(Image.open(path).convert("RGB"))
+    assert img.shape == (plots.SIZE[1], plots.SIZE[0], 3)
+    assert (np.abs(img.astype(int) - plots.SMOOTH).sum(-1) < 30).sum() > 200  # the curve
+    # Losses from 0.3 to 5 span > 10x: a log axis with 1-2-5 ticks.
+    assert np.allclose(plots._log_ticks(np.log10(0.3), np.log10(5.3)), np.log10([0.5, 1, 2, 5]))
+    with pytest.raises(ValueError, match="no finite loss"):
+        plots.loss_curve([1, 2], [np.nan, np.inf], tmp_path / "x.png")
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(EVAL_TIMEOUT + 120)
 def test_training_logs_success_rates(tmp_path):
