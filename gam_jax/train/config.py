@@ -459,7 +459,11 @@ def _giant_pretrain() -> TrainConfig:
     model = gam.get_config("gam-giant")
     # bf16 compute, fp32 masters; cuDNN flash attention where it runs, else the chunked
     # exact path (CPU / TPU, fp32); every block rematerialised (the step fits at batch 8+).
-    bb = dataclasses.replace(model.backbone, dtype="bfloat16", attn_impl="auto", remat="full")
+    # lax.scan over the blocks: with full remat the FSDP-8 step at 16 per device compiles to
+    # 40.2 GiB per device, 124.9 GiB unrolled (bench/results/train_memory_fsdp8_cpu.json).
+    bb = dataclasses.replace(
+        model.backbone, dtype="bfloat16", attn_impl="auto", remat="full", scan=True
+    )
     pred = dataclasses.replace(model.predictor, dtype="bfloat16", attn_impl="auto", remat="full")
     model = model.replace(backbone=bb, predictor=pred)
     data = DataConfig(resume="reseed", shuffle_buffer=50_000)
