@@ -28,28 +28,8 @@
 set -u
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
-SITE=/tmp/gam_site
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
-if [ ! -f "$SITE/warp/bin/warp.so" ]; then
-  python3 - "$SITE" <<'PY' || exit 1
-import glob, lzma, os, shutil, sys, tarfile
-site = sys.argv[1]
-w1 = ".whl1" if os.path.isfile(".whl1/site312.tar.xz") else "/tmp/whl1"
-with tarfile.open(f"{w1}/site312.tar.xz") as t:
-    t.extractall(site)
-parts = sorted(glob.glob(f"{w1}/warp.so.xz.part*")) + sorted(glob.glob(".whl2/warp.so.xz.part*"))
-print("warp.so parts:", parts)
-with open("/tmp/warp.so.xz", "wb") as out:
-    for p in parts:
-        with open(p, "rb") as f:
-            shutil.copyfileobj(f, out)
-with lzma.open("/tmp/warp.so.xz") as f, open(f"{site}/warp/bin/warp.so", "wb") as out:
-    shutil.copyfileobj(f, out, 1 << 24)
-with tarfile.open(".whl2/robosuite_panda.tar.xz") as t:  # robosuite's Panda assets only
-    t.extractall(site)
-PY
-fi
-export PYTHONPATH="$SITE:$PWD"
+source bench/device_sim_env.sh || exit 1
 python3 -c "import jax, mujoco, warp; print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__, 'warp', warp.config.version)" || exit 1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 SIZES=${*:-16 64 256 1024}
