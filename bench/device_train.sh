@@ -15,9 +15,9 @@ XLA_PYTHON_CLIENT_PREALLOCATE=false timeout ${ATTN_S:-170} python3 -m pytest -q 
   -p no:cacheprovider tests/nn/test_attention.py -s 2>&1 | grep -v "^W[0-9]\{4\}" > "$OUT/attention_gpu.log"
 tail -45 "$OUT/attention_gpu.log"
 # "BATCH[:FLAGS]" per run: unrolled vs scanned blocks at batch 8, then scan at 16.
-for run in ${RUNS:-8 8:--scan 16:--scan}; do
+for run in ${RUNS:-8:--no-scan 8:--scan 16:--scan}; do
   b=${run%%:*}; flags=""; [ "$run" != "$b" ] && flags=${run#*:}
-  tag="b$b${flags:+_scan}"
+  tag="b$b${flags:+_${flags#--}}"
   left=$(( ${TOTAL_S:-560} - ($(date +%s) - START) ))
   [ "$left" -lt 60 ] && { echo "== $tag skipped ($left s left)"; continue; }
   echo "== gam-giant train step, per-device batch $b $flags ($left s left)"

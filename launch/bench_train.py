@@ -32,7 +32,7 @@ def build_config(args, batch: int):
     m = cfg.model
     remat = args.remat
     bb = dataclasses.replace(m.backbone, dtype=args.dtype, attn_impl=args.attn, remat=remat,
-                             **({"scan": True} if args.scan else {}))
+                             **({} if args.scan is None else {"scan": args.scan}))
     pred = dataclasses.replace(m.predictor, dtype=args.dtype, attn_impl=args.attn,
                                remat=args.predictor_remat or remat)
     loss = dataclasses.replace(m.loss, lambda_depth=0.0 if args.no_depth else m.loss.lambda_depth)
@@ -202,7 +202,8 @@ def main(argv=None) -> int:
     ap.add_argument("--batch-per-device", type=int, nargs="+", default=[1])
     ap.add_argument("--remat", default="full", choices=("none", "dots_saveable", "full"))
     ap.add_argument("--predictor-remat", default=None, choices=("none", "dots_saveable", "full"))
-    ap.add_argument("--scan", action="store_true", help="lax.scan over the DA3 blocks")
+    ap.add_argument("--scan", action=argparse.BooleanOptionalAction, default=None,
+                    help="lax.scan over the DA3 blocks (default: the preset's)")
     ap.add_argument("--attn", default="cudnn", help="attention implementation")
     ap.add_argument("--dtype", default="bfloat16")
     ap.add_argument("--history", type=int, default=4)
