@@ -16,8 +16,9 @@
 # bench/device_env.sh when that folder is carried).
 #
 # Knobs (environment): PRESET (first-hour-gpu), PYTHON (python3), BUDGET_S (seconds for
-# pretrain.py, SIGTERM after it: 540), EVAL_RESERVE_S (seconds kept for a separate evaluation
-# when training was cut short: 100), WORKROOT (/tmp/first_hour), FIRST_HOUR_ARGS (more
+# pretrain.py, SIGTERM after it: 450), EVAL_RESERVE_S (seconds kept for a separate evaluation
+# when training was cut short: 90; both together stay inside a 600 s call), WORKROOT
+# (/tmp/first_hour), FIRST_HOUR_ARGS (more
 # pretrain.py flags). A CPU smoke test at tiny scale (minutes on 2 cores):
 #   PYTHON=.venv/bin/python PRESET=demo BUDGET_S=1500 OUT=/tmp/fh WORKROOT=/tmp/fh/w \
 #   FIRST_HOUR_ARGS="--steps 4 --demos.episodes 1 --demos.num-envs 10 --eval.final-suite lift_can \
@@ -67,16 +68,16 @@ command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,memory.total,dri
 
 WORK=${WORKROOT:-/tmp/first_hour}/$VARIANT
 DATA=${WORKROOT:-/tmp/first_hour}/data   # shared by both variants on a warm machine
-echo "== $PRESET ($VARIANT): pretrain.py with a ${BUDGET_S:-540} s budget"
+echo "== $PRESET ($VARIANT): pretrain.py with a ${BUDGET_S:-450} s budget"
 # shellcheck disable=SC2086  # the flag lists split on purpose
-timeout -s TERM -k 60 "${BUDGET_S:-540}" $PY launch/pretrain.py --preset "$PRESET" \
+timeout -s TERM -k 60 "${BUDGET_S:-450}" $PY launch/pretrain.py --preset "$PRESET" \
   --workdir "$WORK" --data.data-dir "$DATA" $LOSS_ARGS $LOG_ARGS \
   ${FIRST_HOUR_ARGS:-} 2>&1 | grep --line-buffered -v "^W[0-9]\{4\}\|^I[0-9]\{4\}" | tee "$OUT/pretrain_$VARIANT.log"
 if [ ! -f "$WORK/eval/report.json" ]; then
   # Training was cut short (SIGTERM: the trainer saved a policy directory) or failed: evaluate
   # the newest policy directory with what time is left, the same settings as the final one.
   POLICY=$(ls -d "$WORK"/policy_* 2>/dev/null | awk -F_ '{print $NF, $0}' | sort -n | tail -1 | cut -d' ' -f2-)
-  LEFT=$(( ${BUDGET_S:-540} + ${EVAL_RESERVE_S:-100} - ($(date +%s) - START) ))
+  LEFT=$(( ${BUDGET_S:-450} + ${EVAL_RESERVE_S:-90} - ($(date +%s) - START) ))
   if [ -n "$POLICY" ] && [ "$LEFT" -gt 30 ]; then
     echo "== no final evaluation: evaluating $POLICY ($LEFT s left)"
     EV=$($PY -c "import dataclasses as d, json, sys
