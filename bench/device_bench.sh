@@ -48,24 +48,24 @@ phase() {
   ls .ref/site .ref/Geometric-Action-Model/src/robot/modeling 2>&1 | tr '\n' ' '; echo
 } 2>&1 | tee -a "$LOG"
 
-phase matmul "${MATMUL_END:-110}" python3 launch/bench_matmul.py --timeout 60 \
+phase matmul "${MATMUL_END:-110}" python3 bench/matmul.py --timeout 60 \
   --out "$OUT/matmul.json" ${MATMUL_ARGS:-}
 
 # Unquoted echo trims: XLA reads a blank XLA_FLAGS as a file name and aborts.
 JAX_XLA_FLAGS="$(echo ${XLA_FLAGS:-} ${EXTRA_XLA_FLAGS:-})"
 PROF=""
 if [ "${PROFILE:-0}" = 1 ]; then PROF="--profile-dir /tmp/jax_profile"; fi
-# FLOP counts come from the CPU shape check (launch/bench_inference.py --shapes-only).
-phase jax "${JAX_END:-325}" env XLA_FLAGS="$JAX_XLA_FLAGS" python3 launch/bench_inference.py \
+# FLOP counts come from the CPU shape check (bench/inference.py --shapes-only).
+phase jax "${JAX_END:-325}" env XLA_FLAGS="$JAX_XLA_FLAGS" python3 bench/inference.py \
   --points "${JAX_POINTS:-1:1,1:4,64:1,8:1,256:1}" --attn cudnn,xla $PROF \
   --flops-from bench/results/gam_giant_flops.json --out "$OUT/inference_jax.json" ${JAX_ARGS:-}
 
-phase torch "${TORCH_END:-$((TOTAL - 40))}" python3 launch/bench_inference_torch.py \
+phase torch "${TORCH_END:-$((TOTAL - 40))}" python3 bench/inference_torch.py \
   --points "${TORCH_POINTS:-1:1,1:4,64:1}" --calls 300 --out "$OUT/inference_torch.json" \
   ${TORCH_ARGS:-}
 
 # Same compiled executable from the persistent cache: seconds, not a recompile.
-phase jax_repeat "$TOTAL" env XLA_FLAGS="$JAX_XLA_FLAGS" python3 launch/bench_inference.py \
+phase jax_repeat "$TOTAL" env XLA_FLAGS="$JAX_XLA_FLAGS" python3 bench/inference.py \
   --points 1:1 --attn cudnn --calls 300 --tag repeat \
   --flops-from bench/results/gam_giant_flops.json --out "$OUT/inference_jax_repeat.json" \
   ${JAX_ARGS:-}

@@ -33,6 +33,6 @@ source bench/device_sim_env.sh || exit 1
 python3 -c "import jax, mujoco, warp; print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__, 'warp', warp.config.version)" || exit 1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 SIZES=${*:-16 64 256 1024}
-timeout ${BENCH_TIMEOUT:-480} python3 launch/bench_sim.py --num-envs $SIZES --steps ${STEPS:-32} \
+timeout ${BENCH_TIMEOUT:-480} python3 bench/sim.py --num-envs $SIZES --steps ${STEPS:-32} \
   --out "$OUT/sim_mjx_gpu.json" ${BENCH_ARGS:-} 2>&1 | grep --line-buffered -v "^Module " | tee "$OUT/bench.log"
 ls -la "$OUT"

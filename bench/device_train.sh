@@ -21,7 +21,7 @@ for run in ${RUNS:-8:--no-scan 8:--scan 16:--scan}; do
   left=$(( ${TOTAL_S:-560} - ($(date +%s) - START) ))
   [ "$left" -lt 60 ] && { echo "== $tag skipped ($left s left)"; continue; }
   echo "== gam-giant train step, per-device batch $b $flags ($left s left)"
-  XLA_PYTHON_CLIENT_MEM_FRACTION=0.95 timeout "$left" python3 launch/bench_train.py \
+  XLA_PYTHON_CLIENT_MEM_FRACTION=0.95 timeout "$left" python3 bench/train_step.py \
     --batch-per-device "$b" --remat full --attn auto --steps 8 --warmup 2 $flags ${TRAIN_ARGS:-} \
     --out "$OUT/train_$tag.json" 2>&1 | grep -v "^W[0-9]\{4\}\|^I[0-9]\{4\}" | tail -5
 done

@@ -1,7 +1,7 @@
 """Why does a bf16 8192^3 matmul run slower through JAX than through PyTorch?
 
-    python launch/bench_matmul.py --out bench/results/matmul_h100.json
-    python launch/bench_matmul.py --size 256 --iters 5 --model-shapes ""   # CPU smoke test
+    python bench/matmul.py --out bench/results/matmul_h100.json
+    python bench/matmul.py --size 256 --iters 5 --model-shapes ""   # CPU smoke test
 
 XLA flags are read once per process, so the parent starts one worker process per flag
 set (``--flag-sets``); each worker times JAX and PyTorch alternately in the same process

@@ -1,7 +1,7 @@
 """Throughput of the host data pipeline: frames/s and samples/s per core, by stage.
 
-    python launch/bench_data.py                       # synthetic 224x224 mixture
-    python launch/bench_data.py --data-dir ~/tensorflow_datasets \\
+    python bench/data.py                       # synthetic 224x224 mixture
+    python bench/data.py --data-dir ~/tensorflow_datasets \\
         --datasets bridge_dataset fractal20220817_data mimicgen_stack_d1
 
 Without ``--data-dir`` it writes (once, into ``--work-dir``) a mixture of pre-resized

@@ -1,6 +1,6 @@
 """Converter speeds on this machine: MuJoCo depth rendering and the RLDS writer.
 
-    python launch/bench_converters.py --out bench/results/converters_cpu.json
+    python bench/converters.py --out bench/results/converters_cpu.json
 
 * depth: frames/s of :class:`SceneRenderer` at S x S for robosuite's Panda (its real
   meshes from the installed robosuite, on a floor, one camera), per backend, and the

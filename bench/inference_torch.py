@@ -1,8 +1,8 @@
 """The reference GAM (the official PyTorch code) timed like ``bench_inference.py``.
 
     GAM_REFERENCE_SRC=.ref/Geometric-Action-Model/src PYTHONPATH=.ref/site:$PYTHONPATH \\
-        python launch/bench_inference_torch.py --out /tmp/out/inference_torch.json
-    GAM_REFERENCE_SRC=... python launch/bench_inference_torch.py --config gam-small \\
+        python bench/inference_torch.py --out /tmp/out/inference_torch.json
+    GAM_REFERENCE_SRC=... python bench/inference_torch.py --config gam-small \\
         --image-size 28 --points 1:1 --modes eager --calls 5 --device cpu      # CPU smoke test
 
 The reference is found as the tests find it: ``GAM_REFERENCE_SRC`` (the repository's

@@ -3,10 +3,10 @@
     # memory analysis from shapes only, 8 fake CPU devices, FSDP 8:
     XLA_FLAGS="--xla_force_host_platform_device_count=8 \\
       --xla_cpu_scheduler_type=CPU_SCHEDULER_TYPE_MEMORY_OPTIMIZED" \\
-    python launch/bench_train.py --analyze --mesh-fsdp 8 --batch-per-device 1 16 \\
+    python bench/train_step.py --analyze --mesh-fsdp 8 --batch-per-device 1 16 \\
         --remat full --attn chunked
     # timing on a GPU (random weights in the real shapes):
-    python launch/bench_train.py --batch-per-device 4 8 16 --remat full --attn auto
+    python bench/train_step.py --batch-per-device 4 8 16 --remat full --attn auto
 
 Prints one JSON record per configuration (and writes them to ``--out``): compile
 seconds, per-device bytes (arguments, outputs, temporaries from XLA's memory analysis),

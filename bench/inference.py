@@ -1,8 +1,8 @@
 """GAM inference in JAX: ``Policy.act`` end to end and the raw jitted step, per batch and H.
 
-    python launch/bench_inference.py --out /tmp/out/inference_jax.json          # GPU, giant
-    python launch/bench_inference.py --shapes-only                              # CPU: giant shapes + FLOPs
-    python launch/bench_inference.py --config gam-small --image-size 28 \\
+    python bench/inference.py --out /tmp/out/inference_jax.json          # GPU, giant
+    python bench/inference.py --shapes-only                              # CPU: giant shapes + FLOPs
+    python bench/inference.py --config gam-small --image-size 28 \\
         --points 1:1,2:2 --calls 6 --out /tmp/inf.json                          # CPU smoke test
 
 For each point (attention implementation, batch B, history H) the script builds a

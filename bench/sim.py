@@ -1,7 +1,7 @@
 """Simulator throughput: environment steps per second with both cameras rendered.
 
-    python launch/bench_sim.py --num-envs 16 64 256 1024            # MJX-Warp (GPU/CPU)
-    python launch/bench_sim.py --backend mujoco --num-envs 1        # one env, MuJoCo C + GL
+    python bench/sim.py --num-envs 16 64 256 1024            # MJX-Warp (GPU/CPU)
+    python bench/sim.py --backend mujoco --num-envs 1        # one env, MuJoCo C + GL
 
 ``mjx``: N worlds in one jitted loop of control steps (10 physics sub-steps of 5 ms,
 differential IK, gripper) with the external and wrist cameras rendered at
