@@ -1,4 +1,4 @@
-"""Benchmark helpers shared by the ``launch/bench_*.py`` scripts (no gam_jax imports).
+"""Benchmark helpers shared by the ``bench/*.py`` scripts (no gam_jax imports).
 
 ``envinfo``: card, driver, clocks and library versions for every JSON record;
 ``timing``: per-call latency statistics and an SM-clock sampler; ``flops``: matmul FLOPs
