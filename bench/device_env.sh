@@ -13,10 +13,11 @@ for pair in flax:flax- optax:optax- chex:chex- einops:einops- msgpack:msgpack- \
     pluggy:pluggy- iniconfig:iniconfig- safetensors:safetensors- tqdm:tqdm- etils:etils- \
     rich:rich- pygments:pygments- markdown_it:markdown_it_py- mdurl:mdurl- yaml:pyyaml- \
     cloudpickle:cloudpickle- filelock:filelock- absl:absl_py- typing_extensions:typing_extensions- \
-    opt_einsum:opt_einsum-; do
+    opt_einsum:opt_einsum- tensorboardX:tensorboardx-; do
   mod=${pair%%:*}; pre=${pair##*:}
-  if ! python3 -c "import $mod" 2>/dev/null; then
-    python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whlcore/${pre}*.whl \
+  whl=$(ls .whlcore/${pre}*.whl 2>/dev/null | head -1)
+  if [ -n "$whl" ] && ! python3 -c "import $mod" 2>/dev/null; then
+    python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site "$whl" \
       && echo "device_env: installed $mod from .whlcore"
   fi
 done

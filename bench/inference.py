@@ -22,7 +22,7 @@ The two call types alternate in ``--rounds`` rounds. Batch 1 gets ``--calls`` ca
 type (>= 500 for the issue's numbers); larger batches get as many as ``--point-seconds``
 allows, at least ``--min-calls`` (each record's ``n`` and ``calls_note`` say so).
 
-FLOPs are counted from the model's shapes (``bench.flops``: every matmul and conv of the
+FLOPs are counted from the model's shapes (``gam_jax.utils.flops``: every matmul and conv of the
 step's jaxpr; the policy step's steady-state branch), once per H at B = 1 and scaled by
 B: the rollout path without the depth head, and with the depth head on the H V
 predicted frames. Achieved TFLOP/s = rollout FLOPs / median time. ``--shapes-only``
@@ -41,19 +41,17 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import functools
 import gc
 import json
-import math
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench import envinfo  # noqa: E402
-from bench.flops import count_flops  # noqa: E402
+from bench import envinfo, fill  # noqa: E402
 from bench.timing import ClockSampler, Deadline, stats_ms  # noqa: E402
+from gam_jax.utils.flops import count_flops  # noqa: E402
 
 DEFAULT_POINTS = "1:1,1:4,64:1,8:1,256:1"
 INSTRUCTION = "put the red cube on the plate"
@@ -98,61 +96,10 @@ def model_config(args, attn: str, pred_attn: str, history: int):
     )
 
 
-def _leaf_kind(path) -> str:
-    import jax
-
-    name = jax.tree_util.keystr(path, simple=True, separator="/")
-    last = name.rsplit("/", 1)[-1]
-    if name.startswith("da3/head"):
-        return "head"
-    if last == "kernel":
-        return "kernel"
-    if last in ("scale", "ls1", "ls2", "gamma", "weight"):
-        return "scale"
-    return "small"
-
-
 def random_params(model, dtype: str, seed: int = 0) -> dict:
-    """Random params in the model's shapes, generated on the default device.
-
-    Uniform values with the moments of: kernels N(0, 1/fan_in), norm scales and
-    LayerScales 1 + 0.1 N, everything else 0.02 N (never zeros: they can run faster
-    than real data and hide bugs). The backbone, predictor and action head are in
-    ``dtype``; the depth head keeps its config dtype. One small jit per distinct
-    (shape, dtype) with XLA's RngBitGenerator ("rbg" keys): cheap to compile, where
-    threefry normals over 1,000 leaves take minutes of XLA time.
-    """
-    import jax
-    import jax.numpy as jnp
-
-    leaves, treedef = jax.tree_util.tree_flatten_with_path(model.param_shapes())
-    dt = jnp.dtype(dtype)
-
-    @functools.cache
-    def gen(shape, out_dtype):
-        def f(key, std, mean):
-            u = jax.random.uniform(key, shape, jnp.float32, -1.0, 1.0)
-            return (mean + std * math.sqrt(3.0) * u).astype(out_dtype)  # var(u) = 1/3
-
-        return jax.jit(f)
-
-    keys = jax.random.split(jax.random.key(seed, impl="rbg"), len(leaves))
-    out = []
-    for (path, leaf), key in zip(leaves, keys, strict=True):
-        if not jnp.issubdtype(leaf.dtype, jnp.floating):
-            out.append(jnp.zeros(leaf.shape, leaf.dtype))
-            continue
-        kind = _leaf_kind(path)
-        shape = tuple(leaf.shape)
-        if kind in ("kernel", "head"):
-            std, mean = 1.0 / math.sqrt(math.prod(shape[:-1]) if len(shape) > 1 else 1), 0.0
-        elif kind == "scale":
-            std, mean = 0.1, 1.0
-        else:
-            std, mean = 0.02, 0.0
-        out_dtype = leaf.dtype if kind == "head" else dt
-        out.append(gen(shape, out_dtype)(key, std, mean))
-    return jax.tree_util.tree_unflatten(treedef, out)
+    """Random params in the model's shapes on the default device (:mod:`bench.fill`):
+    backbone, predictor and action head in ``dtype``, the depth head in its own."""
+    return fill.random_params(model.param_shapes(), dtype, seed)
 
 
 def abstract(tree):
@@ -172,7 +119,7 @@ def param_shapes(model, dtype: str) -> dict:
         jax.ShapeDtypeStruct(
             leaf.shape,
             leaf.dtype
-            if _leaf_kind(path) == "head" or not jnp.issubdtype(leaf.dtype, jnp.floating)
+            if fill.leaf_kind(path) == "head" or not jnp.issubdtype(leaf.dtype, jnp.floating)
             else dt,
         )
         for path, leaf in leaves

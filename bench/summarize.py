@@ -2,6 +2,7 @@
 
     python bench/summarize.py $OUT          # reads matmul.json, inference_jax*.json,
                                             # inference_torch.json; writes inference.json
+    python bench/summarize.py --train $OUT  # the train_*.json of bench/device_train.sh
 
 ``ratio_vs_torch`` on a JAX record is the best PyTorch configuration's median over
 ours at the same batch and H, same run: ``jax_step`` against ``torch_step`` (device-
@@ -112,6 +113,42 @@ def inference_lines(jax_records: list[dict], torch_records: list[dict]) -> list[
     return lines
 
 
+def train_lines(records: list[dict]) -> list[str]:
+    """One row per bench/train_step.py record: where it got to, and its numbers."""
+
+    def gib(x):
+        return f"{x / 2**30:.1f}" if isinstance(x, int | float) else "-"
+
+    def num(x, f):
+        return format(x, f) if isinstance(x, int | float) else "-"
+
+    rows = [
+        "| tag | batch/dev | scan | compile s | XLA GiB | peak GiB | step ms | samples/s | MFU |"
+        " loss | reached / error |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in records:
+        mfu = f"{100 * r['mfu']:.1f}%" if isinstance(r.get("mfu"), float) else "-"
+        end = r.get("error") or (r.get("stages") or ["-"])[-1]
+        rows.append(
+            f"| {r.get('tag', '')} | {r.get('batch_per_device', '-')} | {r.get('scan', '-')} | "
+            f"{num(r.get('compile_s'), '.0f')} | {gib(r.get('total_bytes_per_device'))} | "
+            f"{gib(r.get('peak_bytes_in_use'))} | {num(r.get('step_ms'), '.1f')} | "
+            f"{num(r.get('samples_per_s'), '.2f')} | {mfu} | {num(r.get('loss'), '.3f')} | "
+            f"{str(end)[:120]} |"
+        )
+    return rows
+
+
+def main_train(out_dir: str) -> int:
+    records = []
+    for path in sorted(Path(out_dir).glob("train_*.json")):
+        data = load(path)
+        records += data if isinstance(data, list) else []
+    print("\n".join(train_lines(records)))
+    return 0
+
+
 def main(out_dir: str) -> int:
     d = Path(out_dir)
     jax_files = sorted(d.glob("inference_jax*.json"))
@@ -149,4 +186,6 @@ def main(out_dir: str) -> int:
 
 
 if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--train":
+        raise SystemExit(main_train(sys.argv[2] if len(sys.argv) > 2 else "."))
     raise SystemExit(main(sys.argv[1] if len(sys.argv) > 1 else "."))

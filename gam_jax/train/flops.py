@@ -92,21 +92,23 @@ def action_head_flops(cfg: GAMConfig, steps: int) -> float:
 
 @functools.cache
 def depth_head_flops(cfg: GAMConfig) -> float:
-    """The DPT head on one slot, from XLA's analysis of its (un-rematerialised) forward."""
+    """Matmul + conv FLOPs of the DPT head on one slot, counted from its jaxpr.
+
+    Shapes only, no backend: ``Lowered.cost_analysis()`` is ``None`` on the GPU (and on
+    the CPU it adds elementwise work), so it is not used.
+    """
     import jax
     import jax.numpy as jnp
 
     from gam_jax.models.da3 import DA3
+    from gam_jax.utils.flops import count_flops
 
     da3 = DA3(cfg.backbone)
     shapes = da3.param_shapes()
     p = cfg.grid * cfg.grid
     feats = [jax.ShapeDtypeStruct((1, 1, p, 2 * cfg.backbone.width), jnp.float32)] * 4
     side = (cfg.image_size, cfg.image_size)
-    lowered = jax.jit(lambda prm, f: da3.depth_head(prm, f, side)).lower(shapes, feats)
-    cost = lowered.cost_analysis()
-    cost = cost[0] if isinstance(cost, list | tuple) else cost
-    return float(cost.get("flops", 0.0))
+    return float(count_flops(lambda prm, f: da3.depth_head(prm, f, side), shapes, feats).total)
 
 
 def train_flops_per_sample(cfg: GAMConfig, history: int | None = None, depth: bool = True) -> float:

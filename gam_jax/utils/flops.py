@@ -11,10 +11,13 @@ steady-state path is its heavier branch), a ``scan`` its body times ``length``; 
 ``while`` loop's trip count is unknown, so its body is counted once and the result
 says so (``while_loops`` > 0).
 
+Used for MFU (``gam_jax.train.flops``) and the GPU benchmarks. It needs no backend: the
+GPU's ``Lowered.cost_analysis()`` is ``None`` and the CPU's counts elementwise work too.
+
 Example::
 
     import jax, jax.numpy as jnp
-    from bench.flops import count_flops
+    from gam_jax.utils.flops import count_flops
 
     spec = jax.ShapeDtypeStruct((512, 1536), jnp.bfloat16)
     count_flops(lambda x, w: x @ w, spec, jax.ShapeDtypeStruct((1536, 4608), jnp.bfloat16))
