@@ -106,6 +106,9 @@ class DataConfig:
         ``"reseed"`` restarts with a seed derived from (seed, step, process).
       on_bad: ``"error"`` raises on a bad episode or frame; ``"skip"`` drops it,
         counted and logged.
+      skip_corrupt: a TFRecord shard that cannot be read (cut short, corrupt bytes) is
+        an error naming dataset, file and byte offset; True leaves out the rest of that
+        shard with a warning naming the file, and training goes on.
       depth: ``"auto"`` emits depth keys when any dataset has depth keys.
       stats_dir: cache of normalisation statistics (default ~/.cache/gam_jax/...).
       parallel: parallel calls per map (-1: tf.data autotune).
@@ -124,6 +127,7 @@ class DataConfig:
     deterministic: bool = False
     resume: str = "exact"
     on_bad: str = "error"
+    skip_corrupt: bool = False
     depth: str = "auto"
     stats_dir: str | None = None
     parallel: int = -1

@@ -4,6 +4,8 @@
 stacks ``batch_size`` of them, and handles samples the pipeline flagged:
 ``on_bad="error"`` raises :class:`DataError` naming dataset, episode and key;
 ``on_bad="skip"`` drops the sample, counts it (``loader.skipped``) and logs it.
+An unreadable TFRecord shard raises :class:`DataError` naming dataset, file and byte
+offset; ``skip_corrupt=True`` leaves out the rest of it with one warning per file.
 
 Resume, two modes (``DataConfig.resume``):
 
@@ -29,11 +31,13 @@ from pathlib import Path
 
 import numpy as np
 
+from gam_jax.data import rlds
 from gam_jax.data.errors import DataError
 from gam_jax.data.pipeline import META_KEYS, Pipeline, build, derive_seed
 from gam_jax.data.tf_setup import tf
 
 log = logging.getLogger(__name__)
+_MAX_SKIPPED_ERRORS = 1000
 
 
 @dataclasses.dataclass
@@ -53,6 +57,9 @@ class Loader:
         self.cfg = pipeline.cfg
         self.batch_size = batch_size or self.cfg.batch_size
         self._it = iter(pipeline.dataset)
+        self._shards = rlds.ShardErrors(
+            [s.opened for s in pipeline.sources], self.cfg.mixture.split, skip=self.cfg.skip_corrupt
+        )
         self.step = 0
         self.skipped: collections.Counter[str] = collections.Counter()
         self.last_meta: BatchMeta | None = None
@@ -66,14 +73,24 @@ class Loader:
 
     def _next_sample(self) -> dict:
         t = tf()
-        try:
-            s = next(self._it)
-        except t.errors.InvalidArgumentError as e:
-            # Checks run before every decode, so this is input the checks did not catch.
+        for _ in range(_MAX_SKIPPED_ERRORS):
+            try:
+                s = next(self._it)
+                break
+            except self._shards.errors() as e:
+                self._shards.handle(e)  # a DataError naming the shard, or (skip) read on
+            except t.errors.InvalidArgumentError as e:
+                # Checks run before every decode, so this is input the checks did not catch.
+                raise DataError(
+                    f"TensorFlow failed on the input ({e.message.splitlines()[0]}); datasets "
+                    f"of this mixture: {self.names}"
+                ) from None
+        else:  # an endless stream of nothing but unreadable shards
             raise DataError(
-                f"TensorFlow failed on the input ({e.message.splitlines()[0]}); datasets "
-                f"of this mixture: {self.names}"
-            ) from None
+                f"{_MAX_SKIPPED_ERRORS} corrupt-shard errors in a row and no sample; datasets "
+                f"of this mixture: {self.names}, corrupt shards: "
+                f"{sorted(str(f) for _, f in self._shards.found.values())}"
+            )
         return {k: v.numpy() for k, v in s.items()}
 
     def _bad(self, s: dict) -> bool:

@@ -10,6 +10,29 @@ from gam_jax.data.errors import DataError
 log = logging.getLogger(__name__)
 
 
+def check_groups(
+    names: Sequence[str], groups: Sequence[str], group_weights: Mapping[str, float]
+) -> None:
+    """Every group of the listed datasets has a positive weight.
+
+    A listed dataset in a group of weight 0 (``gam_sim`` under the pretraining presets,
+    whose mixture is the paper's) is an error naming the flag to set, not a weight that
+    follows the listing: a 0 may be deliberate (a preset that keeps a group off), and the
+    groups' shares are the paper's recipe, which a silent default would change.
+    """
+    for g in sorted(set(groups)):
+        if g not in group_weights:
+            raise DataError(f"group {g!r} has no weight (known: {sorted(group_weights)})")
+        if group_weights[g] <= 0:
+            members = [n for n, gg in zip(names, groups, strict=True) if gg == g]
+            flag = f"mixture.{g.replace('_', '-')}-weight"
+            raise DataError(
+                f"group {g!r} has weight 0 but the mixture lists {members}: give the group a "
+                f"weight (MixtureConfig.{g}_weight; launch/pretrain.py --data.{flag} 1, "
+                f"launch/data_stats.py --cfg.{flag} 1) or leave them out of the datasets"
+            )
+
+
 def sampling_weights(
     names: Sequence[str],
     groups: Sequence[str],
@@ -29,13 +52,8 @@ def sampling_weights(
       size_balance: share inside a group proportional to ``relative * size`` (else to
         ``relative``).
     """
+    check_groups(names, groups, group_weights)
     present = sorted(set(groups))
-    for g in present:
-        if g not in group_weights:
-            raise DataError(f"group {g!r} has no weight (known: {sorted(group_weights)})")
-        if group_weights[g] <= 0:
-            members = [n for n, gg in zip(names, groups, strict=True) if gg == g]
-            raise DataError(f"group {g!r} has weight 0 but the mixture lists {members}")
     absent = [g for g, w in group_weights.items() if w > 0 and g not in present]
     if absent:
         log.info("mixture has no datasets in groups %s; their weight goes to the others", absent)

@@ -24,7 +24,7 @@ from gam_jax.data import augment as aug
 from gam_jax.data import registry, rlds, stats, window
 from gam_jax.data.config import DataConfig
 from gam_jax.data.errors import DataError
-from gam_jax.data.mixture import sampling_weights
+from gam_jax.data.mixture import check_groups, sampling_weights
 from gam_jax.data.tf_setup import graph_fn, tf
 
 log = logging.getLogger(__name__)
@@ -52,24 +52,42 @@ class Source:
         return self.opened.name
 
 
-def open_sources(
-    cfg: DataConfig, stats_override: dict[str, stats.DatasetStats] | None = None, *, progress=True
-) -> list[Source]:
-    """Opens every dataset of the mixture and gets its statistics (cache or override)."""
+def open_datasets(cfg: DataConfig) -> list[rlds.Opened]:
+    """Opens every dataset of the mixture and checks its groups' weights: the cheap checks
+    (metadata files only) that run before statistics are read or a directory is made."""
     mix = cfg.mixture
     data_dir = Path(cfg.data_dir).expanduser()
-    opened, st = [], []
+    opened = []
     for spec in mix.specs():
         entry = registry.get(spec.name)
         if spec.weight is not None:
             entry = dataclasses.replace(entry, weight=spec.weight)
         path = Path(spec.path) if spec.path else rlds.dataset_dir(data_dir, entry.name)
-        o = rlds.open_dataset(entry, path, mix.split)
-        opened.append(o)
+        opened.append(rlds.open_dataset(entry, path, mix.split))
+    check_groups([o.name for o in opened], [o.entry.group for o in opened], mix.group_weights())
+    return opened
+
+
+def open_sources(
+    cfg: DataConfig, stats_override: dict[str, stats.DatasetStats] | None = None, *, progress=True
+) -> list[Source]:
+    """Opens every dataset of the mixture and gets its statistics (cache or override)."""
+    mix = cfg.mixture
+    opened, st = open_datasets(cfg), []
+    for o in opened:
+        entry = o.entry
         if stats_override is not None and entry.name in stats_override:
             st.append(stats_override[entry.name])
         else:
-            st.append(stats.cached(o, mix.split, cache_dir=cfg.stats_dir, progress=progress))
+            st.append(
+                stats.cached(
+                    o,
+                    mix.split,
+                    cache_dir=cfg.stats_dir,
+                    progress=progress,
+                    skip_corrupt=cfg.skip_corrupt,
+                )
+            )
     probs = sampling_weights(
         [o.name for o in opened],
         [o.entry.group for o in opened],
@@ -114,6 +132,7 @@ def dataset_samples(
         shuffle_files=train,
         seed=s,
         deterministic=det,
+        skip_corrupt=cfg.skip_corrupt,
     )
     if train:
         ds = ds.repeat()

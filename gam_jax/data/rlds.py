@@ -16,12 +16,16 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
+import re
 from pathlib import Path
 from typing import Any
 
 from gam_jax.data.errors import DataError
 from gam_jax.data.registry import DatasetEntry
 from gam_jax.data.tf_setup import graph_fn, tf, tfds
+
+log = logging.getLogger(__name__)
 
 # Teacher labels beside an OXE camera <k> (launch/label_depth.py): depth_<k>, and
 # camera parameters intrinsics_<k> / extrinsics_<k> when a labeller stores them.
@@ -240,11 +244,14 @@ def read_episodes(
     shuffle_files: bool = False,
     seed: int = 0,
     deterministic: bool = True,
+    skip_corrupt: bool = False,
 ):
     """Raw episodes of this process's part of ``split`` (steps undecoded, TFDS ids added).
 
     Each process reads a disjoint, near-equal slice of the split's episodes
-    (``tfds.even_splits``), so every process sees every dataset.
+    (``tfds.even_splits``), so every process sees every dataset. ``skip_corrupt``: the
+    stream may go on after a corrupt shard's error (:class:`ShardErrors`), so TFDS's
+    check of the episode count, which would fail for good after it, is off.
     """
     t = tf()
     n = opened.num_episodes(split)
@@ -265,6 +272,7 @@ def read_episodes(
         skip_prefetch=True,
         # Datasets written in order (disable_shuffling) may still be read shuffled.
         enable_ordering_guard=False,
+        assert_cardinality=not skip_corrupt,
     )
     return opened.builder.as_dataset(
         split=part,
@@ -356,3 +364,89 @@ def standardized_numpy(opened: Opened, split: str = "train"):
     """Iterator of standard trajectories as numpy dicts, raw units (for tools and tests)."""
     ds = read_episodes(opened, split).map(graph_fn(lambda ep: standardize_episode(opened, ep, 0)))
     return ds.as_numpy_iterator()
+
+
+# --- corrupt shards -------------------------------------------------------------------
+# TensorFlow's DataLossError names neither the dataset nor the file ("truncated record at
+# 66083"); the file is found by reading the candidate shards again, record framing only.
+_RECORD_AT = re.compile(r"(truncated|corrupted) record at (\d+)")
+
+
+def shard_files(opened: Opened, split: str = "train") -> list[Path]:
+    """The TFRecord files of ``split`` (its base split: slices read from the same files)."""
+    info = opened.builder.info.splits[split.split("[")[0]]
+    return [Path(str(p)) for p in info.filepaths]
+
+
+def unreadable_record(path: str | Path) -> str | None:
+    """``"truncated record at N"`` / ``"corrupted record at N"`` (N: the byte offset of the
+    record TensorFlow cannot read) for the first bad record of a TFRecord file, or None."""
+    t = tf()
+    try:
+        t.data.TFRecordDataset(str(path)).reduce(t.constant(0, t.int64), lambda n, _: n + 1)
+    except t.errors.DataLossError as e:
+        m = _RECORD_AT.search(e.message)
+        return m.group(0) if m else e.message.splitlines()[0]
+    return None
+
+
+class ShardErrors:
+    """Turns TensorFlow's errors of reading a corrupt shard into a :class:`DataError` naming
+    the dataset, the file and the record's byte offset, or, with ``skip``, into one warning
+    per file after which reading goes on (the rest of that shard is left out).
+
+    ``handle(err)`` returns when the caller should read on; otherwise it raises.
+    """
+
+    def __init__(self, opened: list[Opened], split: str, *, skip: bool):
+        self.opened, self.split, self.skip = opened, split, skip
+        self.found: dict[str, tuple[str, Path]] = {}  # TF's "… record at N" -> (dataset, file)
+        self._warned: set[Path] = set()
+
+    def _scan(self, where: str | None) -> None:
+        offset = int(_RECORD_AT.search(where).group(2)) if where else 0
+        known = {f for _, f in self.found.values()}
+        for o in self.opened:
+            for f in shard_files(o, self.split):
+                if f in known or f.stat().st_size < offset:  # N lies inside the file
+                    continue
+                bad = unreadable_record(f)
+                if bad is not None:
+                    self.found[bad] = (o.name, f)
+                    if bad == where:
+                        return
+
+    @staticmethod
+    def describe(path: Path, where: str) -> str:
+        at = where.replace(" at ", " at byte offset ")
+        return f"shard {path} is unreadable: {at} (the file is cut short or corrupt)"
+
+    def handle(self, err: Exception) -> None:
+        m = _RECORD_AT.search(err.message)
+        where = m.group(0) if m else None
+        if where not in self.found:
+            self._scan(where)
+        if where not in self.found:
+            names = [o.name for o in self.opened]
+            raise DataError(
+                f"TensorFlow could not read a record ({err.message.splitlines()[0].strip()}) "
+                f"of one of the datasets {names}, and no shard of theirs fails on its own "
+                "now; check the storage, copy the data again"
+            ) from None
+        name, path = self.found[where]
+        what = self.describe(path, where)
+        if not self.skip:
+            raise DataError(
+                f"{what}; copy it again from its source (or rerun the conversion), or set "
+                "DataConfig.skip_corrupt (launch/pretrain.py --data.skip-corrupt, "
+                "launch/data_stats.py --cfg.skip-corrupt) to leave out the rest of the shard "
+                "with a warning",
+                dataset=name,
+            ) from None
+        if path not in self._warned:
+            self._warned.add(path)
+            log.warning("dataset %r: %s; skip_corrupt: leaving out the rest of it", name, what)
+
+    def errors(self) -> type[Exception]:
+        """The exception type :meth:`handle` takes."""
+        return tf().errors.DataLossError

@@ -169,15 +169,22 @@ def stats_hash(opened) -> str:
     return h.hexdigest()[:20]
 
 
-def compute(opened, split: str = "train", *, progress: bool = True) -> DatasetStats:
-    """Statistics of ``opened``'s whole split from its action/proprio tensors."""
+def compute(
+    opened, split: str = "train", *, progress: bool = True, shards=None
+) -> DatasetStats:
+    """Statistics of ``opened``'s whole split from its action/proprio tensors.
+
+    A corrupt shard raises DataError naming it, unless ``shards`` (an
+    :class:`~gam_jax.data.rlds.ShardErrors` with ``skip``) lets reading go on past it.
+    """
     from tqdm import tqdm
 
     from gam_jax.data import rlds
     from gam_jax.data.tf_setup import graph_fn, tf
 
     t = tf()
-    ds = rlds.read_episodes(opened, split)
+    shards = shards or rlds.ShardErrors([opened], split, skip=False)
+    ds = rlds.read_episodes(opened, split, skip_corrupt=shards.skip)
 
     def actions_only(ep):
         std = rlds.standardize_episode(opened, ep, 0)
@@ -187,7 +194,10 @@ def compute(opened, split: str = "train", *, progress: bool = True) -> DatasetSt
     acts, props, n_eps, excluded = [], [], 0, 0
     total = opened.num_episodes(split)
     for ep in tqdm(
-        ds.as_numpy_iterator(), total=total, disable=not progress, desc=f"stats {opened.name}"
+        _read_on(ds.as_numpy_iterator(), shards),
+        total=total,
+        disable=not progress,
+        desc=f"stats {opened.name}",
     ):
         n_eps += 1
         if ep["problem"]:
@@ -220,10 +230,27 @@ def compute(opened, split: str = "train", *, progress: bool = True) -> DatasetSt
     )
 
 
+def _read_on(it, shards):
+    """``it``'s items; corrupt-shard errors go to ``shards.handle`` (raise, or read on)."""
+    while True:
+        try:
+            yield next(it)
+        except StopIteration:
+            return
+        except shards.errors() as e:
+            shards.handle(e)
+
+
 def cached(
-    opened, split: str = "train", *, cache_dir: str | Path | None = None, progress: bool = True
+    opened,
+    split: str = "train",
+    *,
+    cache_dir: str | Path | None = None,
+    progress: bool = True,
+    skip_corrupt: bool = False,
 ) -> DatasetStats:
-    """Statistics from ``cache_dir`` when the hash matches, else computed and cached."""
+    """Statistics from ``cache_dir`` when the hash matches, else computed and cached
+    (not when corrupt shards were skipped: once repaired, the files hash the same)."""
     cache = Path(cache_dir or DEFAULT_CACHE).expanduser()
     key = stats_hash(opened)
     split_tag = hashlib.sha256(split.encode()).hexdigest()[:6]
@@ -235,7 +262,13 @@ def cached(
                 return got
         except (ValueError, json.JSONDecodeError) as e:
             log.warning("ignoring unreadable statistics cache %s (%s)", path, e)
-    stats = compute(opened, split, progress=progress)
+    from gam_jax.data import rlds
+
+    shards = rlds.ShardErrors([opened], split, skip=skip_corrupt)
+    stats = compute(opened, split, progress=progress, shards=shards)
+    if shards.found:
+        log.warning("statistics of %s left out corrupt shards; not cached", opened.name)
+        return stats
     cache.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".tmp{os.getpid()}")
     tmp.write_text(json.dumps(stats.to_dict(), indent=1) + "\n")
