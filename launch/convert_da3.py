@@ -5,7 +5,8 @@
         --param-dtype bfloat16
 
 ``--out`` ending in ``.safetensors`` writes one flat file (config in its metadata);
-any other path becomes an orbax directory with ``config.json``. Load either with
+any other path becomes an orbax directory with ``config.json``. An existing ``--out`` is
+refused unless ``--overwrite``. Load either with
 ``gam_jax.weights.params_io.load_params``; ``launch/demo.py --checkpoint`` takes both.
 """
 
@@ -13,15 +14,15 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import shutil
 import time
 from pathlib import Path
 from typing import Literal
 
 import jax
 import numpy as np
-import tyro
-
 from gam_jax.models.da3 import get_config
+from gam_jax.utils import cli
 from gam_jax.utils.config import to_dict
 from gam_jax.weights import params_io
 from gam_jax.weights.da3 import DEFAULT_IGNORE, load_da3
@@ -43,20 +44,30 @@ class Args:
     """Fail on missing / unexpected / mis-shaped keys."""
     allow_pickle: bool = False
     """Let torch.load run the pickle's code (only for files you trust)."""
+    overwrite: bool = False
+    """Replace OUT if it exists."""
 
 
 def main(args: Args) -> dict:
     t0 = time.time()
-    params, name = load_da3(
-        args.source,
-        config=args.config,
-        ignore=args.ignore,
-        strict=args.strict,
-        allow_pickle=args.allow_pickle,
-        progress=True,
-        param_dtype=args.param_dtype,
-    )
-    cfg = get_config(args.config or name, param_dtype=args.param_dtype)
+    # Refused before the (slow) read, as launch/export.py does.
+    if args.out.exists() and not args.overwrite:
+        raise cli.UserError(f"{args.out} exists; pass --overwrite to replace it")
+    with cli.user_errors():  # reading the checkpoint named (missing, truncated, not DA3)
+        params, name = load_da3(
+            args.source,
+            config=args.config,
+            ignore=args.ignore,
+            strict=args.strict,
+            allow_pickle=args.allow_pickle,
+            progress=True,
+            param_dtype=args.param_dtype,
+        )
+        cfg = get_config(args.config or name, param_dtype=args.param_dtype)
+    if args.out.is_dir() and args.out.suffix == ".safetensors":
+        raise cli.UserError(f"{args.out} is a directory; remove it or name another --out")
+    if args.out.is_dir() or args.out.is_file():  # --overwrite: a file may become a directory
+        shutil.rmtree(args.out) if args.out.is_dir() else args.out.unlink()
     out = params_io.save_params(params, args.out, config=to_dict(cfg))
     count = lambda t: sum(int(np.prod(x.shape)) for x in jax.tree.leaves(t))
     dtypes = sorted({str(x.dtype) for x in jax.tree.leaves(params)})
@@ -83,4 +94,4 @@ def main(args: Args) -> dict:
 
 if __name__ == "__main__":
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    main(tyro.cli(Args))
+    cli.run(main, Args, description=__doc__)

@@ -14,9 +14,8 @@ from __future__ import annotations
 import dataclasses
 import logging
 
-import tyro
-
 from gam_jax.data.converters import common, mimicgen
+from gam_jax.utils import cli
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,13 +32,14 @@ class Args:
 
 
 def main(args: Args) -> dict:
-    summary = mimicgen.convert(
-        args.inputs, args.out, args.name, args.convert, overwrite=args.overwrite
-    )
+    with cli.user_errors():  # the inputs named: missing, not HDF5, a bad name
+        summary = mimicgen.convert(
+            args.inputs, args.out, args.name, args.convert, overwrite=args.overwrite
+        )
     print(common.save_summary(summary, args))
     return summary
 
 
 if __name__ == "__main__":
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    main(tyro.cli(Args))
+    cli.run(main, Args, description=__doc__)

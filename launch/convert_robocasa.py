@@ -15,9 +15,8 @@ from __future__ import annotations
 import dataclasses
 import logging
 
-import tyro
-
 from gam_jax.data.converters import common, robocasa
+from gam_jax.utils import cli
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,13 +33,14 @@ class Args:
 
 
 def main(args: Args) -> dict:
-    summary = robocasa.convert(
-        args.inputs, args.out, args.name, args.convert, overwrite=args.overwrite
-    )
+    with cli.user_errors():  # the inputs named: missing, not LeRobot, a bad name
+        summary = robocasa.convert(
+            args.inputs, args.out, args.name, args.convert, overwrite=args.overwrite
+        )
     print(common.save_summary(summary, args))
     return summary
 
 
 if __name__ == "__main__":
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    main(tyro.cli(Args))
+    cli.run(main, Args, description=__doc__)

@@ -12,24 +12,35 @@ statistics into one JSON (what a checkpoint stores, ``gam_jax.data.stats.load_al
 
 from __future__ import annotations
 
-import tyro
+import dataclasses
 
 from gam_jax.data import pipeline, stats
 from gam_jax.data.config import DataConfig
+from gam_jax.utils import cli
 
 
-def main(cfg: DataConfig, out: str | None = None) -> None:
-    sources = pipeline.open_sources(cfg)
+@dataclasses.dataclass(frozen=True)
+class Args:
+    cfg: DataConfig = dataclasses.field(default_factory=DataConfig)
+    """The data config (the mixture, its data directory and the statistics cache)."""
+    out: str | None = None
+    """Also write every dataset's statistics into this one JSON file."""
+
+
+def main(args: Args) -> int:
+    with cli.user_errors():  # missing / unreadable / corrupt datasets (DataError)
+        sources = pipeline.open_sources(args.cfg)
     for s in sources:
         st = s.stats
         print(
             f"{s.name:<56} group {s.opened.entry.group:<12} p={s.probability:.4f} "
             f"transitions {st.num_transitions:>9} episodes {st.num_episodes:>7} hash {st.hash}"
         )
-    if out:
-        stats.save_all({s.name: s.stats for s in sources}, out)
-        print(f"wrote {out}")
+    if args.out:
+        stats.save_all({s.name: s.stats for s in sources}, args.out)
+        print(f"wrote {args.out}")
+    return 0
 
 
 if __name__ == "__main__":
-    tyro.cli(main)
+    cli.run(main, Args, description=__doc__)

@@ -32,6 +32,7 @@ from typing import Annotated, Literal
 import tyro
 
 from gam_jax.export import api
+from gam_jax.utils import cli
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,19 +58,20 @@ class Args:
     """Reference .pt only: let torch.load run the pickle's code (trusted files only)."""
 
 
-def main(args: Args) -> dict:
+def main(args: Args) -> int:
     t0 = time.time()
-    manifest = api.export(
-        args.checkpoint,
-        args.format,
-        args.out,
-        dtype=args.dtype,
-        overwrite=args.overwrite,
-        use_ema=args.use_ema,
-        stats_key=args.stats_key,
-        allow_pickle=args.allow_pickle,
-        da3_extras=args.da3_extras,
-    )
+    with cli.user_errors():  # reading the checkpoint named and writing --out
+        manifest = api.export(
+            args.checkpoint,
+            args.format,
+            args.out,
+            dtype=args.dtype,
+            overwrite=args.overwrite,
+            use_ema=args.use_ema,
+            stats_key=args.stats_key,
+            allow_pickle=args.allow_pickle,
+            da3_extras=args.da3_extras,
+        )
     size = sum(f["bytes"] for f in manifest["files"].values())
     print(
         f"{manifest['export_format']} export of {manifest['source']} (step {manifest['step']}): "
@@ -82,9 +84,9 @@ def main(args: Args) -> dict:
             f"note: no {manifest['missing_groups']} tensors (gam_jax does not model them); "
             "pass --da3-extras DA3_CHECKPOINT for a strict load of the whole DA3 network"
         )
-    return manifest
+    return 0
 
 
 if __name__ == "__main__":
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    main(tyro.cli(Args))
+    cli.run(main, Args, description=__doc__)

@@ -17,9 +17,8 @@ from __future__ import annotations
 import dataclasses
 import logging
 
-import tyro
-
 from gam_jax.data.converters import common, teacher_depth
+from gam_jax.utils import cli
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,9 +41,10 @@ def main(args: Args) -> dict:
         import jax
 
         jax.distributed.initialize()
-    summary = teacher_depth.label_dataset(
-        args.src, args.out, args.label, name=args.name, overwrite=args.overwrite
-    )
+    with cli.user_errors():  # the source named: missing, not RLDS; a bad checkpoint
+        summary = teacher_depth.label_dataset(
+            args.src, args.out, args.label, name=args.name, overwrite=args.overwrite
+        )
     text = common.save_summary(summary, args, name="labelling.json")
     print(text)
     return summary
@@ -52,4 +52,4 @@ def main(args: Args) -> dict:
 
 if __name__ == "__main__":
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    main(tyro.cli(Args))
+    cli.run(main, Args, description=__doc__)

@@ -221,13 +221,18 @@ def main(argv: list[str] | None = None, default_preset: str = "demo") -> int:
     t0, c0 = time.time(), cpu_seconds()
     with cli.user_errors():
         cfg, _ = parse(argv, default_preset)
+        from gam_jax.train.trainer import check_workdir
+
+        check_workdir(Path(cfg.workdir))  # now, not after the demonstrations are written
         if cfg.source == "rlds" and ensure_demo_data(cfg):
             timed("demonstrations", t0, c0)
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    from gam_jax.data.errors import DataError
     from gam_jax.train import train
 
     t0, c0 = time.time(), cpu_seconds()
-    summary = train(cfg)
+    with cli.user_errors(DataError):  # missing, empty or corrupt data, found at any step
+        summary = train(cfg)
     timed("training", t0, c0)
     import jax
 

@@ -88,6 +88,8 @@ def export(
     if dtype not in manifest.DTYPES:
         raise ValueError(f"export dtype must be one of {manifest.DTYPES}, got {dtype!r}")
     out = Path(out)
+    if not isinstance(checkpoint, Checkpoint):
+        manifest.check_out(out, Path(checkpoint))  # before "exists": never suggest overwriting it
     if out.exists() and not overwrite:  # before the (slow) read
         raise FileExistsError(f"{out} exists; pass --overwrite (overwrite=True) to replace it")
     ckpt = checkpoint if isinstance(checkpoint, Checkpoint) else read_checkpoint(

@@ -13,17 +13,16 @@ complete, so a crash leaves either nothing or the previous export.
 
 from __future__ import annotations
 
-import contextlib
 import datetime
 import hashlib
 import json
-import shutil
-import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from gam_jax.utils import files
 
 FORMAT = "gam_jax.export/1"
 MANIFEST = "manifest.json"
@@ -40,33 +39,29 @@ def sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-@contextlib.contextmanager
-def staged(out: Path, *, overwrite: bool, protect: Path | None = None) -> Iterator[Path]:
-    """A temporary directory that becomes ``out`` when the block finishes without error.
+def check_out(out: Path, source: Path) -> None:
+    """Refuses an ``out`` that is the checkpoint ``source``, holds it, or lies inside it
+    (the rename would replace the checkpoint, or the export would land in what it reads)."""
+    src, dst = Path(source).resolve(), Path(out).resolve()
+    if src == dst or dst in src.parents:
+        raise ValueError(f"--out {out} would replace the checkpoint {source} it exports")
+    if src in dst.parents:
+        raise ValueError(
+            f"--out {out} is inside the checkpoint {source} it exports; write the export "
+            "outside it"
+        )
 
-    Raises FileExistsError if ``out`` exists and not ``overwrite``; ``protect`` (the
-    source) may be neither ``out`` nor inside it.
+
+def staged(out: Path, *, overwrite: bool, protect: Path | None = None):
+    """A temporary directory that becomes ``out`` when the block finishes without error
+    (:func:`gam_jax.utils.files.atomic_directory`).
+
+    Raises FileExistsError if ``out`` exists and not ``overwrite``; ValueError from
+    :func:`check_out` when ``protect`` (the source) is given.
     """
-    out = Path(out)
     if protect is not None:
-        src, dst = Path(protect).resolve(), out.resolve()
-        if src == dst or dst in src.parents:
-            raise ValueError(f"--out {out} would replace the checkpoint {protect} it exports")
-    if out.exists() and not overwrite:
-        raise FileExistsError(f"{out} exists; pass --overwrite (overwrite=True) to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        yield tmp
-        if out.exists():
-            if out.is_dir():
-                shutil.rmtree(out)
-            else:
-                out.unlink()
-        tmp.replace(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        check_out(out, protect)
+    return files.atomic_directory(Path(out), overwrite=overwrite)
 
 
 def write_json(path: Path, data: Mapping[str, Any]) -> None:
@@ -75,13 +70,7 @@ def write_json(path: Path, data: Mapping[str, Any]) -> None:
 
 def read_json(path: Path, fmt: str | None = None) -> dict[str, Any]:
     """A JSON file; with ``fmt`` its ``"format"`` entry must equal it (errors name the file)."""
-    try:
-        data = json.loads(Path(path).read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON ({e})") from None
-    if fmt is not None and data.get("format") != fmt:
-        raise ValueError(f"{path}: format {data.get('format')!r}, expected {fmt!r}")
-    return data
+    return files.read_json(path, fmt)
 
 
 def write_manifest(directory: Path, **fields) -> dict[str, Any]:

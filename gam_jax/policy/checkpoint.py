@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import tempfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -36,6 +35,7 @@ from gam_jax.models import t5 as t5_lib
 from gam_jax.models.gam import GAMConfig
 from gam_jax.policy.normalization import NormStats
 from gam_jax.policy.policy import LanguageEncoder, Policy, PolicyConfig
+from gam_jax.utils import files
 from gam_jax.utils.config import from_dict, to_dict
 from gam_jax.weights import t5 as t5_weights
 
@@ -92,19 +92,11 @@ def save_policy(
         "t5": BUNDLED_T5 if (uses_language and bundle_t5) else t5_entry,
         "tokenizer": tokenizer,
     }
-    directory.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{directory.name}.", dir=directory.parent))
-    try:
+    with files.atomic_directory(directory, overwrite=overwrite) as tmp:
         params_io.save_params(params, tmp / PARAMS_FILE, config=spec["config"])
         if uses_language and bundle_t5:
             shutil.copytree(t5, tmp / BUNDLED_T5)
         (tmp / SPEC_FILE).write_text(json.dumps(spec, indent=2, sort_keys=True) + "\n")
-        if directory.exists():
-            shutil.rmtree(directory)
-        tmp.replace(directory)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return directory
 
 
@@ -138,9 +130,7 @@ def _read_spec(directory: Path) -> dict[str, Any]:
             f"{directory} is not a policy directory: no {SPEC_FILE} (write one with "
             "gam_jax.policy.save_policy, or pass a reference .pt checkpoint)"
         )
-    spec = json.loads(spec_file.read_text())
-    if spec.get("format") != FORMAT:
-        raise ValueError(f"{spec_file}: format {spec.get('format')!r}, expected {FORMAT!r}")
+    spec = files.read_json(spec_file, FORMAT)
     missing = [k for k in ("config", "action_stats", "t5", "tokenizer") if k not in spec]
     if missing:
         raise ValueError(f"{spec_file}: missing keys {missing}")

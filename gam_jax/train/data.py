@@ -97,6 +97,14 @@ def make_loader(
     return loader
 
 
+def check_datasets(cfg: TrainConfig) -> None:
+    """The mixture's datasets exist, open, and their groups have weights (DataError
+    otherwise); cheap: metadata files only, no statistics."""
+    from gam_jax.data.pipeline import open_datasets
+
+    open_datasets(cfg.data)
+
+
 def loader_stats(loader) -> dict:
     """``{dataset name: DatasetStats}`` of a loader ({} for synthetic data)."""
     if isinstance(loader, SyntheticLoader):

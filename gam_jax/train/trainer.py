@@ -198,6 +198,16 @@ def _prune_policies(workdir: Path, keep_steps: set[int]) -> None:
             shutil.rmtree(d, ignore_errors=True)
 
 
+def check_workdir(workdir: Path) -> None:
+    """NotADirectoryError naming ``workdir`` when a file (not a directory) is in the way."""
+    workdir = Path(workdir).expanduser()
+    if workdir.exists() and not workdir.is_dir():
+        raise NotADirectoryError(
+            f"--workdir {workdir} is a file, not a directory; name a directory (it is "
+            "created if missing)"
+        )
+
+
 # ----------------------------------------------------------------------------- loop
 def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> dict:
     """Runs (or resumes) training; returns a summary dict (also ``workdir/summary.json``).
@@ -209,6 +219,9 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
       devices: the devices of the mesh (default: every device of every process).
     """
     workdir = Path(cfg.workdir).expanduser().resolve()
+    if cfg.source == "rlds":  # a wrong --data.data-dir fails before any directory is made
+        data_lib.check_datasets(cfg)
+    check_workdir(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     pidx, pcount = jax.process_index(), jax.process_count()
     is_main = pidx == 0

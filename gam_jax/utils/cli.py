@@ -20,6 +20,8 @@ command or the files it names, never a defect of the code. Exactly these count:
   NotADirectoryError, IsADirectoryError) raised *inside* a ``with user_errors():`` block: a
   script wraps the code that validates its input there (config construction, name lookup,
   opening the files named on the command line), and nothing that runs after it;
+* the narrower types named in ``with user_errors(DataError):``, around longer work (the
+  training run: a missing or corrupt dataset found an hour in is still the user's to fix);
 * tyro's parse errors (unknown option, bad type, a ValueError from the ``Args`` dataclass'
   ``__post_init__``), which tyro reports in its own box before ``main`` runs.
 
@@ -58,14 +60,19 @@ class UserError(Exception):
 
 
 @contextlib.contextmanager
-def user_errors() -> Iterator[None]:
-    """Turns :data:`USER_ERROR_TYPES` raised inside the block into :class:`UserError`
-    (chained, so ``GAM_TRACEBACK=1`` still shows where). Put only input validation inside."""
+def user_errors(*types: type[Exception]) -> Iterator[None]:
+    """Turns :data:`USER_ERROR_TYPES` (or ``types``) raised inside the block into
+    :class:`UserError` (chained, so ``GAM_TRACEBACK=1`` still shows where).
+
+    Without ``types`` put only input validation inside. With them the block may be long
+    (a whole training run): only errors of exactly those kinds, which always mean bad
+    input (``gam_jax.data.DataError`` names the dataset and file at fault), become one line.
+    """
     try:
         yield
     except UserError:
         raise
-    except USER_ERROR_TYPES as e:
+    except types or USER_ERROR_TYPES as e:
         raise UserError(str(e) or type(e).__name__) from e
 
 
@@ -97,7 +104,8 @@ def run(
     """Parses ``args_type`` with tyro, runs ``main(args)`` and exits with its status.
 
     Args:
-      main: the script's body; returns an exit status (None means 0).
+      main: the script's body; returns an exit status (None, or a summary dict that tests
+        read, means 0).
       args_type: a dataclass; each field's help is the string literal right after it.
       hard_exit: leave with ``os._exit`` after flushing stdout / stderr, skipping the
         interpreter's teardown (MJX-Warp can hang it at exit; the simulator's scripts use
@@ -123,7 +131,7 @@ def run_main(main: Callable[[], int | None], *, hard_exit: bool = False) -> NoRe
     may call tyro itself) and exits the same way, user errors as one ``error:`` line."""
     try:
         code = main()
-        code = 0 if code is None else int(code)
+        code = code if isinstance(code, int) else 0  # None, or a script's summary dict
     except SystemExit as e:
         code = _exit_code(e)
     except KeyboardInterrupt:

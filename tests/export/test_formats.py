@@ -236,7 +236,9 @@ def test_command_line(tiny, tmp_path, capsys):
     assert args.dtype == "float32" and not args.overwrite
     cli.main(args)
     assert "da3 export" in capsys.readouterr().out
-    with pytest.raises(FileExistsError):
+    from gam_jax.utils.cli import UserError
+
+    with pytest.raises(UserError, match="exists; pass --overwrite"):
         cli.main(args)
     with pytest.raises(ValueError, match="would replace the checkpoint"):
         export(tiny[2], "torch", tiny[2], overwrite=True)
