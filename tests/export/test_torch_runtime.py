@@ -185,4 +185,34 @@ def test_bad_files_and_observations_fail_by_name(torch_export, tmp_path):
     with pytest.raises(
         ValueError, match=r"(?s)missing 1.*refinenet2\.out_conv\.bias.*mis-shaped 1.*w_up"
     ):
+        load(copy, verify=False)  # (with the check, the sha256 fails first)
+
+
+def test_files_are_checked_against_the_manifest(torch_export, tmp_path):
+    """One flipped exponent bit in one weight: an error naming the file, not NaN actions."""
+    import json
+    import shutil
+    import struct
+
+    copy = tmp_path / "copy"
+    shutil.copytree(torch_export, copy)
+    path = copy / files.WEIGHTS_FILE
+    header, start = files.read_header(path)
+    info = header["action_head.output.weight"]
+    assert info["dtype"] == "F32"
+    at = start + info["data_offsets"][0] + 3  # little-endian: byte 3 holds sign + exponent
+    data = bytearray(path.read_bytes())
+    before = struct.unpack("<f", data[at - 3 : at + 1])[0]
+    data[at] ^= 0x40  # the exponent's top bit: |w| < 2 becomes about 1e38, or back
+    path.write_bytes(bytes(data))
+    assert abs(struct.unpack("<f", data[at - 3 : at + 1])[0]) > 1e30 or abs(before) > 1e30
+    with pytest.raises(ValueError, match=rf"{path}: sha256 differs from .*manifest\.json"):
+        load(copy)
+    load(copy, verify=False)  # the opt-out loads it (the check is what catches it)
+
+    (copy / "normalization.json").write_text(json.dumps({"action": None}))
+    with pytest.raises(ValueError, match=r"normalization\.json: sha256 differs"):
+        load(copy)
+    (copy / files.MANIFEST_FILE).unlink()
+    with pytest.raises(FileNotFoundError, match=r"manifest\.json not found"):
         load(copy)

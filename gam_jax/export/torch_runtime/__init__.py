@@ -7,7 +7,7 @@ carries a copy of this package as ``gam_torch/``)::
     import sys; sys.path.insert(0, "DIR")       # or: from gam_jax.export import torch_runtime
     import gam_torch
 
-    policy = gam_torch.load("DIR", num_envs=8, device="cuda")
+    policy = gam_torch.load("DIR", num_envs=8, device="cuda")  # files checked: manifest.json
     policy.reset(t5_states, t5_mask)             # (8, L, E) float, (8, L) bool
     chunk = policy.act(images, proprio)          # (8, V, S, S, 3) uint8, (8, P) -> (8, C, A)
     depth, conf = policy.depth()                 # (8, V, S, S) predicted next-frame depth

@@ -8,6 +8,7 @@ so nothing is copied until a tensor is moved to its parameter).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import mmap
 import struct
@@ -19,6 +20,7 @@ FORMAT = "gam_torch/1"
 WEIGHTS_FILE = "model.safetensors"
 CONFIG_FILE = "config.json"
 STATS_FILE = "normalization.json"
+MANIFEST_FILE = "manifest.json"
 
 _DTYPES = {
     "F64": torch.float64,
@@ -94,9 +96,43 @@ def read_json(path: str | Path) -> dict:
         raise ValueError(f"{path}: not valid JSON ({e})") from None
 
 
-def read_export(directory: str | Path) -> tuple[dict, dict, dict[str, torch.Tensor]]:
-    """(config.json, normalization.json, tensors) of an exported ``torch`` directory."""
+def sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def verify(directory: str | Path, names: list[str]) -> None:
+    """Checks the files ``names`` of an export against the sha256 in its ``manifest.json``
+    (what ``launch/export.py`` wrote): a flipped bit in the weights would otherwise load
+    and act (NaN actions, or plausible wrong ones) without an error."""
     directory = Path(directory)
+    path = directory / MANIFEST_FILE
+    manifest = read_json(path)
+    listed = manifest.get("files")
+    if not isinstance(listed, dict):
+        raise ValueError(f"{path}: no 'files' table; not written by launch/export.py")
+    for name in names:
+        f = directory / name
+        if name not in listed:
+            raise ValueError(f"{path} lists no {name}; export the checkpoint again")
+        if sha256(f) != listed[name].get("sha256"):
+            raise ValueError(
+                f"{f}: sha256 differs from {path}; the file was modified or is corrupt (copy "
+                "or export it again; verify=False skips this check)"
+            )
+
+
+def read_export(
+    directory: str | Path, *, verify_files: bool = True
+) -> tuple[dict, dict, dict[str, torch.Tensor]]:
+    """(config.json, normalization.json, tensors) of an exported ``torch`` directory; with
+    ``verify_files`` each file read is first checked against ``manifest.json``."""
+    directory = Path(directory)
+    if verify_files:
+        verify(directory, [CONFIG_FILE, STATS_FILE, WEIGHTS_FILE])
     config = read_json(directory / CONFIG_FILE)
     if config.get("format") != FORMAT:
         raise ValueError(

@@ -61,7 +61,11 @@ def load_weights(model: nn.Module, tensors: Mapping[str, torch.Tensor], where: s
 
 
 def load_model(
-    directory: str | Path, *, device: str | torch.device = "cpu", dtype=torch.float32
+    directory: str | Path,
+    *,
+    device: str | torch.device = "cpu",
+    dtype=torch.float32,
+    verify: bool = True,
 ) -> tuple[GAM, dict, dict]:
     """The network of an exported ``torch`` directory.
 
@@ -70,12 +74,14 @@ def load_model(
       device: where the parameters go.
       dtype: parameter and compute dtype (float32 reproduces gam_jax; a bfloat16 file
         is upcast unless bfloat16 is asked for).
+      verify: check the sha256 of every file read against ``manifest.json`` first
+        (False skips it: hashing a giant's weights takes seconds).
 
     Returns:
       (model in eval mode, config.json dict, normalization.json dict).
     """
     directory = Path(directory)
-    config, stats, tensors = files.read_export(directory)
+    config, stats, tensors = files.read_export(directory, verify_files=verify)
     spec = ModelSpec.from_dict(config["model"])
     with torch.device("meta"):
         model = GAM(spec)

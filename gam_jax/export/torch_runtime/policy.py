@@ -283,9 +283,11 @@ def load(
     dtype=torch.float32,
     max_abs_proprio: float = 1e3,
     deep_causal_mask: bool | None = None,
+    verify: bool = True,
 ) -> TorchPolicy:
-    """A ready :class:`TorchPolicy` from a ``launch/export.py --format torch`` directory."""
-    model, _, stats = load_model(directory, device=device, dtype=dtype)
+    """A ready :class:`TorchPolicy` from a ``launch/export.py --format torch`` directory;
+    its files are checked against the sha256 in ``manifest.json`` unless ``verify=False``."""
+    model, _, stats = load_model(directory, device=device, dtype=dtype, verify=verify)
     where = str(Path(directory) / "normalization.json")
     if "action" not in stats:
         raise ValueError(f"{where}: missing 'action' stats (keys {sorted(stats)})")
