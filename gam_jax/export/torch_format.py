@@ -9,7 +9,8 @@ Directory::
                         names the T5 encoder (hub id or path; "t5" = the copy below)
     normalization.json  {"action": NormStats dict, "proprio": NormStats dict | null}
     gam_torch/          a copy of the runtime package (torch + numpy only)
-    t5/                 the policy directory's bundled T5 (save_policy(bundle_t5=True)), if any
+    t5/                 the policy directory's bundled T5 (save_policy(bundle_t5=True)), if any;
+                        for "tokenizer": "bytes" with a ByT5Tokenizer config (AutoTokenizer)
     manifest.json
 
 Import (:func:`read`) is strict: a missing, unexpected or mis-shaped tensor is an error
@@ -87,6 +88,27 @@ def params_from_state_dict(sd: Mapping[str, np.ndarray], config: GAMConfig, wher
     return {"da3": da3, "predictor": pred, "action_head": head}
 
 
+def byte_tokenizer_files(t5_dir: Path, max_length: int) -> None:
+    """Lets ``transformers.AutoTokenizer.from_pretrained(t5_dir)`` build the tokenizer a
+    ``"bytes"`` policy was trained with.
+
+    Without tokenizer files, AutoTokenizer builds a 104-token ``T5Tokenizer`` from the T5
+    config and gives ids the model never saw. gam_jax's byte tokenizer is ByT5's scheme
+    (``gam_jax.models.t5.tokenizer``), so a ``ByT5Tokenizer`` config (no vocabulary file)
+    gives the same ids: no extra ids (the vocabulary is 256 bytes + pad / eos / unk), and
+    ``split_special_tokens`` so that an instruction holding the text "</s>" is bytes too.
+    """
+    write_json(
+        t5_dir / "tokenizer_config.json",
+        {
+            "tokenizer_class": "ByT5Tokenizer",
+            "extra_ids": 0,
+            "model_max_length": int(max_length),
+            "split_special_tokens": True,
+        },
+    )
+
+
 def write(ckpt, directory: Path, dtype: str) -> dict:
     """Writes the files of a ``torch`` export of ``ckpt`` into ``directory``."""
     from gam_jax.utils.config import to_dict
@@ -100,6 +122,8 @@ def write(ckpt, directory: Path, dtype: str) -> dict:
         if bundled.is_dir():  # a T5 saved inside the policy directory travels with it
             shutil.copytree(bundled, directory / T5_DIR)
             t5 = T5_DIR
+            if ckpt.tokenizer == "bytes":
+                byte_tokenizer_files(directory / T5_DIR, ckpt.config.predictor.language_len)
     write_json(
         directory / CONFIG_FILE,
         {
