@@ -273,3 +273,21 @@ def test_stacked_scan_params_export_per_block(tiny, tmp_path):
     back = load_export(tmp_path / "s")
     assert back.config == scfg
     _assert_same(back.params, params)
+
+
+def test_export_and_policy_directories_honour_the_umask(tiny, tmp_path):
+    """Shared storage: under umask 022 the group and others can read (and enter) both."""
+    import os
+    import stat
+
+    from gam_jax.policy import save_policy
+
+    cfg, params, _, _, _ = tiny
+    old = os.umask(0o022)
+    try:
+        policy = save_policy(tmp_path / "policy_1", cfg, params, ACTION_STATS)
+        export(policy, "torch", tmp_path / "out")
+    finally:
+        os.umask(old)
+    for d in (policy, tmp_path / "out"):
+        assert stat.S_IMODE(d.stat().st_mode) == 0o755, (d, oct(d.stat().st_mode))
