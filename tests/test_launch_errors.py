@@ -217,6 +217,11 @@ def test_pretrain(files, tmp_path):
         argv = [str(a) for a in argv]
         _check("pretrain.py", argv, _run("pretrain.py", *argv, *common), *words)
         assert not w.exists(), f"{argv} left {sorted(w.rglob('*'))}"  # checked before mkdir
+    # A corrupt shard met by the run's statistics pass (the loader's own reading of one:
+    # tests/data/test_corrupt_shards.py).
+    argv = ["--data.data-dir", str(d / "truncated")]
+    res = _run("pretrain.py", *argv, *common)
+    _check("pretrain.py", argv, res, "'gam_sim'", d / "truncated", "byte offset", "skip-corrupt")
     argv = ["--workdir", str(d / "afile")]
     _check("pretrain.py", argv, _run("pretrain.py", *argv), "afile", "not a directory")
     _check("posttrain.py", argv, _run("posttrain.py", *argv), "afile", "not a directory")
