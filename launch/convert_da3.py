@@ -21,6 +21,7 @@ from typing import Literal
 
 import jax
 import numpy as np
+
 from gam_jax.models.da3 import get_config
 from gam_jax.utils import cli
 from gam_jax.utils.config import to_dict

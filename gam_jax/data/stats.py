@@ -169,9 +169,7 @@ def stats_hash(opened) -> str:
     return h.hexdigest()[:20]
 
 
-def compute(
-    opened, split: str = "train", *, progress: bool = True, shards=None
-) -> DatasetStats:
+def compute(opened, split: str = "train", *, progress: bool = True, shards=None) -> DatasetStats:
     """Statistics of ``opened``'s whole split from its action/proprio tensors.
 
     A corrupt shard raises DataError naming it, unless ``shards`` (an

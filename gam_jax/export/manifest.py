@@ -47,8 +47,7 @@ def check_out(out: Path, source: Path) -> None:
         raise ValueError(f"--out {out} would replace the checkpoint {source} it exports")
     if src in dst.parents:
         raise ValueError(
-            f"--out {out} is inside the checkpoint {source} it exports; write the export "
-            "outside it"
+            f"--out {out} is inside the checkpoint {source} it exports; write the export outside it"
         )
 
 

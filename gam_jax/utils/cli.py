@@ -68,11 +68,12 @@ def user_errors(*types: type[Exception]) -> Iterator[None]:
     (a whole training run): only errors of exactly those kinds, which always mean bad
     input (``gam_jax.data.DataError`` names the dataset and file at fault), become one line.
     """
+    caught = tuple(types) or USER_ERROR_TYPES
     try:
         yield
     except UserError:
         raise
-    except types or USER_ERROR_TYPES as e:
+    except caught as e:
         raise UserError(str(e) or type(e).__name__) from e
 
 
