@@ -125,6 +125,32 @@ def test_run_main_for_scripts_that_parse_their_own_arguments(capsys):
     assert e.value.code == 5
 
 
+def test_user_errors_of_named_types_only(capsys):
+    """``user_errors(DataError)`` around a whole training run: only that type is the user's."""
+
+    class DataError(ValueError):
+        pass
+
+    def main(args):
+        with cli.user_errors(DataError):
+            raise DataError("dataset 'x': shard /d/x.tfrecord is unreadable")
+
+    assert _run(main) == 2
+    assert capsys.readouterr().err == "error: dataset 'x': shard /d/x.tfrecord is unreadable\n"
+
+    def bug(args):
+        with cli.user_errors(DataError):
+            raise ValueError("shapes (3,) and (4,) not aligned")
+
+    with pytest.raises(ValueError, match="not aligned"):
+        cli.run(bug, _Args, argv=[])
+
+
+def test_a_summary_dict_exits_0():
+    """Scripts whose main returns its summary (tests read it) exit 0."""
+    assert _run(lambda a: {"episodes": 3}) == 0
+
+
 def test_interrupt_exits_130(capsys):
     def main(args):
         raise KeyboardInterrupt
