@@ -225,3 +225,10 @@ def test_pretrain(files, tmp_path):
     argv = ["--workdir", str(d / "afile")]
     _check("pretrain.py", argv, _run("pretrain.py", *argv), "afile", "not a directory")
     _check("posttrain.py", argv, _run("posttrain.py", *argv), "afile", "not a directory")
+
+
+def test_make_demos(files):
+    argv = ["--suite", "no_such_task", "--out", str(files / "md")]
+    _check("make_demos.py", argv, _run("make_demos.py", *argv), "no_such_task")
+    argv = ["--out", str(files / "good"), "--episodes", "1"]  # a complete gam_sim is there
+    _check("make_demos.py", argv, _run("make_demos.py", *argv), "--overwrite")

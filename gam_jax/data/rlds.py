@@ -425,7 +425,11 @@ class ShardErrors:
         m = _RECORD_AT.search(err.message)
         where = m.group(0) if m else None
         if where not in self.found:
+            before = set(self.found)
             self._scan(where)
+            new = [w for w in self.found if w not in before]
+            if where is None and new:  # a message without the offset: the shard found
+                where = new[0]
         if where not in self.found:
             names = [o.name for o in self.opened]
             raise DataError(
