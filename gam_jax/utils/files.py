@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import shutil
+import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -38,12 +38,19 @@ def read_json(path: str | Path, fmt: str | None = None) -> dict[str, Any]:
     return data
 
 
-def _umask() -> int:
-    # os.umask only reads by setting; restore at once (no thread writes files meanwhile
-    # in the writers that call this: they hold the staged directory alone).
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
+def _mkdir_mode(parent: Path) -> int:
+    """The mode ``mkdir`` gives under this process's umask (``0o777 & ~umask``).
+
+    Found by making a directory, not with ``os.umask``, which can only be read by
+    setting it: for that moment the umask of every thread would change (an async
+    checkpoint writing files then would get the wrong permissions).
+    """
+    probe = parent / ".mkdir_mode_probe"  # parent: the fresh private staging directory
+    probe.mkdir()
+    try:
+        return stat.S_IMODE(probe.stat().st_mode)
+    finally:
+        probe.rmdir()
 
 
 @contextlib.contextmanager
@@ -63,7 +70,7 @@ def atomic_directory(out: str | Path, *, overwrite: bool) -> Iterator[Path]:
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
         yield tmp
-        tmp.chmod(0o777 & ~_umask())
+        tmp.chmod(_mkdir_mode(tmp))
         if out.is_dir() and not out.is_symlink():
             shutil.rmtree(out)
         elif out.exists() or out.is_symlink():
