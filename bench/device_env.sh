@@ -3,8 +3,9 @@
 # gam_jax importable there. Installs, from wheels carried in .whlcore/, only the
 # modules the image lacks, into /tmp/site (nothing in the image is replaced).
 #   carry: [".whlcore"];  command: source bench/device_env.sh && python3 ...
-mkdir -p /tmp/site
-export PYTHONPATH="$PWD:/tmp/site${PYTHONPATH:+:$PYTHONPATH}"
+SITE=${DEVICE_SITE:-/tmp/site}  # a local rehearsal can point this elsewhere
+mkdir -p "$SITE"
+export PYTHONPATH="$PWD:$SITE${PYTHONPATH:+:$PYTHONPATH}"
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 # module:wheel-name-prefix
 for pair in flax:flax- optax:optax- chex:chex- einops:einops- msgpack:msgpack- \
@@ -17,7 +18,7 @@ for pair in flax:flax- optax:optax- chex:chex- einops:einops- msgpack:msgpack- \
   mod=${pair%%:*}; pre=${pair##*:}
   whl=$(ls .whlcore/${pre}*.whl 2>/dev/null | head -1)
   if [ -n "$whl" ] && ! python3 -c "import $mod" 2>/dev/null; then
-    python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site "$whl" \
+    python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target "$SITE" "$whl" \
       && echo "device_env: installed $mod from .whlcore"
   fi
 done

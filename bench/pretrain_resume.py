@@ -99,7 +99,7 @@ def checkpoint_io(args, run: Stages, env: dict) -> None:
     shutil.rmtree(root, ignore_errors=True)
 
 
-STEP_MS = re.compile(r"step_ms=([0-9.]+)")
+STEP_MS = re.compile(r"step_ms=([0-9.]+(?:e[+-]?[0-9]+)?)")
 
 
 def _pretrain_cmd(args, workdir: Path) -> list[str]:
@@ -144,7 +144,12 @@ def main_job(args, run: Stages, dl: Deadline, env: dict) -> None:
             until = (
                 (lambda: ck.is_dir() and (ck / "_CHECKPOINT_METADATA").exists()) if i == 0 else None
             )
-            rc, t_sig = _watch(proc, log, until, dl, args.margin)
+            try:
+                rc, t_sig = _watch(proc, log, until, dl, args.margin)
+            finally:  # this script stopped (its own SIGTERM): the trainer must not outlive it
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
             rec[f"{part}_rc"] = rc
             rec[f"{part}_wall_s"] = time.time() - t0
             if t_sig is not None:
@@ -176,7 +181,10 @@ def main_job(args, run: Stages, dl: Deadline, env: dict) -> None:
         int(p.name) for p in (workdir / "checkpoints").iterdir() if p.name.isdigit()
     )
     rec["checkpoint_bytes"] = _du(workdir / "checkpoints" / str(args.steps))
-    ok = rec.get("resumed_summary", {}).get("start_step") == args.every and rec["policy_dir"]
+    # SIGTERM lands after checkpoint --every; the trainer saves the step it is on and stops.
+    stopped_at = (rec.get("first_summary") or {}).get("step")
+    resumed_from = (rec.get("resumed_summary") or {}).get("start_step")
+    ok = stopped_at and resumed_from == stopped_at and rec["policy_dir"]
     rec["resumed_ok"] = bool(ok)
     run.say(
         f"resumed from {rec.get('resumed_summary', {}).get('start_step')}, policy {rec['policy_dir']}"
