@@ -42,7 +42,8 @@ class DA3Config:
       pos_grid: side of the learned position-embedding grid (518 / 14 = 37).
       rope_freq: RoPE base frequency (100).
       head_features, head_out_channels: DualDPT widths (``features``, ``out_channels``).
-      attn_impl: ``"xla"`` or ``"cudnn"``, passed to gam_jax.nn.attention everywhere.
+      attn_impl: ``"xla"``, ``"cudnn"``, ``"chunked"`` or ``"auto"``, passed to
+        gam_jax.nn.attention everywhere.
       param_dtype: dtype of backbone params made by :func:`init` and by the importer.
       dtype: compute dtype of the backbone (softmax and LayerNorm statistics stay fp32).
       head_dtype: params and compute dtype of the depth head (fp32 keeps depth exact).
@@ -73,7 +74,7 @@ class DA3Config:
     rope_freq: float = 100.0
     head_features: int = 64
     head_out_channels: tuple[int, int, int, int] = (48, 96, 192, 384)
-    attn_impl: Literal["xla", "cudnn"] = "xla"
+    attn_impl: Literal["xla", "cudnn", "chunked", "auto"] = "xla"
     param_dtype: DTypeName = "float32"
     dtype: DTypeName = "float32"
     head_dtype: DTypeName = "float32"

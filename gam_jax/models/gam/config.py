@@ -72,7 +72,7 @@ class PredictorConfig:
         the t axis gets the first (smallest) frequency group; see :mod:`.rope`.
       norm_eps: RMS-norm epsilon (blocks, q/k norms, output norms).
       in_proj_eps: LayerNorm epsilon of the input projection.
-      attn_impl: ``"xla"`` or ``"cudnn"`` for gam_jax.nn.attention.
+      attn_impl: ``"xla"``, ``"cudnn"``, ``"chunked"`` or ``"auto"`` (gam_jax.nn.attention).
       dtype: compute dtype (norm statistics and softmax stay float32).
       remat: ``jax.checkpoint`` policy of each block in training: ``"none"``,
         ``"dots_saveable"`` or ``"full"`` (see gam_jax.models.da3.remat).
@@ -92,7 +92,7 @@ class PredictorConfig:
     rope_mults: tuple[float, float, float, float] = (10.0, 5.0, 1.0, 1.0)
     norm_eps: float = 1e-6
     in_proj_eps: float = 1e-6
-    attn_impl: Literal["xla", "cudnn"] = "xla"
+    attn_impl: Literal["xla", "cudnn", "chunked", "auto"] = "xla"
     dtype: str = "float32"
     remat: RematPolicy = "none"
 
