@@ -7,7 +7,9 @@ camera-to-world extrinsics, proprio, actions in metres / radians with gripper +1
 language), readable through the data pipeline as dataset ``gam_sim``. Re-running an
 interrupted command resumes it (episodes already committed are skipped); a complete dataset
 is only rewritten with ``--overwrite``. A summary with the expert's success per task lands in
-``<out>/gam_sim/1.0.0/make_demos.json``.
+``<out>/gam_sim/1.0.0/make_demos.json``. ``--arrayrecord DIR`` also writes the
+episode-record copy the Grain backend reads (``DIR/gam_sim/1.0.0/``, through
+``gam_jax.data.to_arrayrecord``: the same standardisation as the tf.data path).
 """
 
 from __future__ import annotations
@@ -44,6 +46,9 @@ class Args:
     """Control steps the experts run per jitted call."""
     verbose: bool = False
     """Show Warp's messages (one line per kernel module loaded)."""
+    arrayrecord: str | None = None
+    """Also write the dataset as episode records in ArrayRecord under this root (the
+    ``grain`` data backend's format); resumable like the RLDS writing."""
 
 
 def main(args: Args) -> int:
@@ -106,6 +111,13 @@ def main(args: Args) -> int:
     for n in names:
         print(f"{n:24s} expert success {wins[n]}/{attempts[n]}")
     print(f"wrote {sum(wins.values())} episodes to {out_dir}")
+    if args.arrayrecord:
+        from gam_jax.data.to_arrayrecord import convert
+
+        info = convert(
+            out_dir, os.path.expanduser(args.arrayrecord), name=args.name, overwrite=args.overwrite
+        )
+        print(f"wrote the ArrayRecord copy to {os.path.expanduser(args.arrayrecord)}/{info.name}")
     return 0
 
 
