@@ -14,6 +14,7 @@ from gam_jax.data.registry import MAGIC_SOUP_PLUS_MINUS
 from gam_jax.data.window import WindowConfig
 
 ON_BAD = ("error", "skip")
+BACKENDS = ("tfds", "grain")
 DEPTH = ("auto", "always", "never")
 
 
@@ -108,7 +109,14 @@ class DataConfig:
         counted and logged.
       depth: ``"auto"`` emits depth keys when any dataset has depth keys.
       stats_dir: cache of normalisation statistics (default ~/.cache/gam_jax/...).
-      parallel: parallel calls per map (-1: tf.data autotune).
+      parallel: parallel calls per map (-1: tf.data autotune); with the grain backend,
+        reader threads (-1: Grain's default).
+      backend: ``"tfds"``, the tf.data graph over TFRecord RLDS (needs TensorFlow), or
+        ``"grain"``, Grain over our episode records in ArrayRecord
+        (``launch/convert_arrayrecord.py``; no TensorFlow; ``data_dir`` then holds the
+        converted datasets). Same samples; see docs/data.md for which to use when.
+      grain_workers: with the grain backend, worker processes that decode and augment
+        (0: in the loading process's threads).
     """
 
     mixture: MixtureConfig = dataclasses.field(default_factory=MixtureConfig)
@@ -128,6 +136,8 @@ class DataConfig:
     stats_dir: str | None = None
     parallel: int = -1
     prefetch: int = 2
+    backend: str = "tfds"
+    grain_workers: int = 0
 
     def __post_init__(self):
         if self.batch_size < 1:
@@ -141,6 +151,12 @@ class DataConfig:
             raise ValueError(f"DataConfig.depth must be one of {DEPTH}, got {self.depth!r}")
         if self.resume not in ("exact", "reseed"):
             raise ValueError(f"DataConfig.resume must be 'exact' or 'reseed', got {self.resume!r}")
+        if self.backend not in BACKENDS:
+            raise ValueError(
+                f"DataConfig.backend must be one of {BACKENDS}, got {self.backend!r}"
+            )
+        if self.grain_workers < 0:
+            raise ValueError(f"DataConfig.grain_workers must be >= 0, got {self.grain_workers}")
         if self.parallel == 0 or self.parallel < -1:
             raise ValueError(
                 f"DataConfig.parallel must be -1 (autotune) or >= 1, got {self.parallel}"

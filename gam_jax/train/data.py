@@ -1,7 +1,10 @@
 """The trainer's data: this process's loader of the RLDS mixture, or synthetic batches.
 
 Each process loads ``batch_size / process_count`` samples per step from its own share of
-every dataset (:func:`gam_jax.data.pipeline.build`). Resume follows ``DataConfig.resume``:
+every dataset, through the backend ``DataConfig.backend`` names: ``"tfds"``
+(:func:`gam_jax.data.pipeline.build`, tf.data over TFRecord RLDS) or ``"grain"``
+(:func:`gam_jax.data.grain_pipeline.build`, Grain over episode records in ArrayRecord,
+no TensorFlow); both loaders have the same interface and checkpoint the same way. Resume follows ``DataConfig.resume``:
 ``exact`` restores the iterator from the checkpoint, ``reseed`` rebuilds it from (seed,
 step, process). The normalisation statistics come from the data's cache on a fresh start
 and from the checkpoint on a resume, so a run never changes its normalisation midway.
@@ -80,10 +83,15 @@ def make_loader(
     bs = process_batch_size(cfg, process_count)
     if cfg.source == "synthetic":
         return SyntheticLoader(cfg, bs, process_index, step, process_count)
-    from gam_jax.data.loader import Loader, loader_for_step
-    from gam_jax.data.pipeline import build
-
     data_cfg = dataclasses.replace(cfg.data, batch_size=bs)
+    if data_cfg.backend == "grain":
+        from gam_jax.data.grain_loader import GrainLoader as Loader
+        from gam_jax.data.grain_loader import loader_for_step
+        from gam_jax.data.grain_pipeline import build
+    else:
+        from gam_jax.data.loader import Loader, loader_for_step
+        from gam_jax.data.pipeline import build
+
     kw = dict(
         process_index=process_index,
         process_count=process_count,
