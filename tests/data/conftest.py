@@ -78,3 +78,15 @@ def data_root(oxe_root, sim_root, tmp_path_factory):
             if d.is_dir() and not d.name.startswith("downloads"):
                 (root / d.name).symlink_to(d)
     return root
+
+
+@pytest.fixture(scope="session")
+def ar_root(sim_root, bridge_dir, tmp_path_factory):
+    """The sim fixtures and the bridge sample as episode records (the grain backend)."""
+    from gam_jax.data.to_arrayrecord import convert
+
+    root = tmp_path_factory.mktemp("arrayrecord")
+    for name in SIM_LENGTHS:
+        convert(sim_root[0] / name / "1.0.0", root, episodes_per_shard=2, progress=False)
+    convert(bridge_dir, root, name="bridge_dataset", episodes_per_shard=10, progress=False)
+    return root
