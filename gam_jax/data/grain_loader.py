@@ -37,6 +37,12 @@ def _iterator(pipeline: GrainPipeline):
     )
     ds = pipeline.dataset.to_iter_dataset(opts)
     if cfg.grain_workers > 0:
+        from absl import flags
+
+        # Grain's worker processes read its absl flags; a trainer that does not run
+        # absl.app has not parsed them: take their defaults.
+        if not flags.FLAGS.is_parsed():
+            flags.FLAGS.mark_as_parsed()
         ds = ds.mp_prefetch(grain.MultiprocessingOptions(num_workers=cfg.grain_workers))
     return iter(ds)
 
@@ -55,6 +61,12 @@ class GrainLoader(Loader):
 
     def _next_sample(self) -> dict:
         return next(self._it)
+
+    def close(self) -> None:
+        """Stops Grain's reader threads and worker processes (also done at exit)."""
+        close = getattr(self._it, "close", None)
+        if close is not None:
+            close()
 
     def save(self, path: str | Path) -> None:
         """Writes Grain's iterator state and the loader's counters to ``path``."""
