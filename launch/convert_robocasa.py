@@ -31,6 +31,9 @@ class Args:
     convert: robocasa.RoboCasaConfig = robocasa.RoboCasaConfig()
     overwrite: bool = False
     """Delete an existing dataset of that name first (otherwise a partial one resumes)."""
+    arrayrecord: str | None = None
+    """Also write the dataset as episode records in ArrayRecord under this root (the grain
+    data backend's format, gam_jax.data.to_arrayrecord); resumable."""
 
 
 def main(args: Args) -> dict:
@@ -38,6 +41,10 @@ def main(args: Args) -> dict:
         args.inputs, args.out, args.name, args.convert, overwrite=args.overwrite
     )
     print(common.save_summary(summary, args))
+    if args.arrayrecord:
+        from gam_jax.data.to_arrayrecord import convert
+
+        convert(summary["dir"], args.arrayrecord, overwrite=args.overwrite)
     return summary
 
 

@@ -35,6 +35,9 @@ class Args:
     """Delete an existing output dataset first (otherwise a partial one resumes)."""
     distributed: bool = False
     """Call jax.distributed.initialize() (multi-host runs)."""
+    arrayrecord: str | None = None
+    """Also write the dataset as episode records in ArrayRecord under this root (the grain
+    data backend's format, gam_jax.data.to_arrayrecord); resumable."""
 
 
 def main(args: Args) -> dict:
@@ -47,6 +50,10 @@ def main(args: Args) -> dict:
     )
     text = common.save_summary(summary, args, name="labelling.json")
     print(text)
+    if args.arrayrecord:
+        from gam_jax.data.to_arrayrecord import convert
+
+        convert(summary["dir"], args.arrayrecord, overwrite=args.overwrite)
     return summary
 
 

@@ -205,7 +205,7 @@ class _ShardHandle:
             raise ValueError(f"{self.where}: episode {episode_id!r}: {e}") from None
         self.writer.write(record)
         T = int(np.asarray(traj["action"]).shape[0])
-        bad = bool(er._text(traj["problem"]))
+        bad = bool(er.as_bytes(traj["problem"]))
         self.shard.num_examples += 1
         self.shard.num_bytes += len(record)
         self.shard.num_steps += T

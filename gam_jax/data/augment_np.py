@@ -177,32 +177,48 @@ def bilinear_taps(n_in: int, n_out: int) -> tuple[np.ndarray, np.ndarray]:
     return idx, wts
 
 
-def _taps(x: np.ndarray, idx: np.ndarray, w: np.ndarray, axis: int) -> np.ndarray:
-    """Resamples ``x`` along ``axis`` (0 or 1 of (h, w, c)): sum_k x[idx[:, k]] w[:, k].
+def _taps0(x: np.ndarray, idx: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Resamples axis 0 of ``x`` (n, m, c), any dtype -> float32:
+    ``out[o] = sum_k x[idx[o, k]] w[o, k]``, summed in tap order as TensorFlow's kernels do.
 
-    Gathers instead of a weight-matrix product: no BLAS call (whose threads contend
-    with Grain's reader threads), and each output sums its taps in order, as
-    TensorFlow's kernels do.
+    Gathers of whole rows instead of a weight-matrix product: no BLAS call (whose threads
+    contend with Grain's reader threads). Into three buffers reused across the taps:
+    fresh frame-sized arrays cost a page fault per 4 KiB, which was half the time.
     """
-    shape = (-1, 1, 1) if axis == 0 else (1, -1, 1)
-    out = np.take(x, idx[:, 0], axis=axis) * w[:, 0].reshape(shape)
+    shape = (idx.shape[0], *x.shape[1:])
+    g = np.empty(shape, x.dtype)
+    out = np.empty(shape, np.float32)
+    tmp = np.empty(shape, np.float32)
+    np.take(x, idx[:, 0], axis=0, out=g, mode="clip")  # in range; "raise" buffers out
+    np.multiply(g, w[:, 0, None, None], out=out)
     for k in range(1, idx.shape[1]):
-        out += np.take(x, idx[:, k], axis=axis) * w[:, k].reshape(shape)
+        np.take(x, idx[:, k], axis=0, out=g, mode="clip")
+        np.multiply(g, w[:, k, None, None], out=tmp)
+        out += tmp
     return out
+
+
+def _separable(img: np.ndarray, size: int, taps) -> np.ndarray:
+    """(h, w, c) -> (S, S, c) float32: rows, then columns (as rows of the transpose)."""
+    h, w = img.shape[:2]
+    x = _taps0(img, *taps(h, size))
+    x = _taps0(np.ascontiguousarray(x.transpose(1, 0, 2)), *taps(w, size))
+    return x.transpose(1, 0, 2)
 
 
 def resize_bicubic(img: np.ndarray, size: int) -> np.ndarray:
     """(h, w, c) -> (S, S, c) float32, TensorFlow's half-pixel bicubic kernel."""
-    h, w = img.shape[:2]
-    x = _taps(img.astype(np.float32), *bicubic_taps(h, size), axis=0)
-    return _taps(x, *bicubic_taps(w, size), axis=1)
+    return _separable(img, size, bicubic_taps)
 
 
 def resize_bilinear(img: np.ndarray, size: int) -> np.ndarray:
-    """(h, w, c) -> (S, S, c) float32, half-pixel bilinear (``tf.image.resize``)."""
-    h, w = img.shape[:2]
-    x = _taps(img.astype(np.float32), *bilinear_taps(h, size), axis=0)
-    return _taps(x, *bilinear_taps(w, size), axis=1)
+    """(h, w, c) -> (S, S, c) float32, half-pixel bilinear (``tf.image.resize``).
+
+    At the same size every weight is (1, 0): the frame itself, without the work.
+    """
+    if img.shape[0] == size and img.shape[1] == size:
+        return img.astype(np.float32)
+    return _separable(img, size, bilinear_taps)
 
 
 def rotation_affine(size: int, angle_deg: np.ndarray) -> np.ndarray:

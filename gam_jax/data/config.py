@@ -152,9 +152,7 @@ class DataConfig:
         if self.resume not in ("exact", "reseed"):
             raise ValueError(f"DataConfig.resume must be 'exact' or 'reseed', got {self.resume!r}")
         if self.backend not in BACKENDS:
-            raise ValueError(
-                f"DataConfig.backend must be one of {BACKENDS}, got {self.backend!r}"
-            )
+            raise ValueError(f"DataConfig.backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.grain_workers < 0:
             raise ValueError(f"DataConfig.grain_workers must be >= 0, got {self.grain_workers}")
         if self.parallel == 0 or self.parallel < -1:

@@ -61,7 +61,7 @@ def _unpack_array(d: dict) -> np.ndarray:
     return np.frombuffer(d["data"], dtype=np.dtype(d["dtype"])).reshape(d["shape"])
 
 
-def _text(x) -> bytes:
+def as_bytes(x) -> bytes:
     if isinstance(x, np.ndarray):
         x = x.item()
     return x.encode() if isinstance(x, str) else bytes(x)
@@ -83,7 +83,7 @@ def encode(traj: dict[str, Any]) -> bytes:
     for k in ARRAYS:
         out[k] = _pack_array(np.asarray(traj[k]))
     for k in TEXT:
-        out[k] = _text(traj[k])
+        out[k] = as_bytes(traj[k])
     return msgpack.packb(out, use_bin_type=True)
 
 

@@ -33,8 +33,7 @@ from gam_jax.data import stats as st
 from gam_jax.data.config import DataConfig
 from gam_jax.data.errors import DataError
 from gam_jax.data.mixture import sampling_weights
-# Importing pipeline costs no TensorFlow (it is imported lazily, when a graph is built).
-from gam_jax.data.pipeline import derive_seed
+from gam_jax.data.pipeline import derive_seed  # costs no TensorFlow: it imports it lazily
 from gam_jax.data.registry import DatasetEntry
 
 log = logging.getLogger(__name__)
@@ -68,15 +67,17 @@ def _split(info: er.Info, split: str, path: Path) -> er.SplitInfo:
             dataset=info.name,
         )
     if split not in info.splits:
-        raise DataError(f"no split {split!r} in {path} (splits: {sorted(info.splits)})",
-                        dataset=info.name)
+        raise DataError(
+            f"no split {split!r} in {path} (splits: {sorted(info.splits)})", dataset=info.name
+        )
     s = info.splits[split]
     if s.num_episodes == 0:
         raise DataError(f"split {split!r} of {path} is empty (0 episodes)", dataset=info.name)
     for f in s.shards:
         if not (path / f).is_file():
-            raise DataError(f"shard {path / f} listed in {er.INFO_FILE} is missing",
-                            dataset=info.name)
+            raise DataError(
+                f"shard {path / f} listed in {er.INFO_FILE} is missing", dataset=info.name
+            )
     return s
 
 
@@ -111,8 +112,10 @@ def open_sources(
         mix.group_weights(),
         size_balance=mix.size_balance,
     )
-    return [GrainSource(*f, dataset_id=i, probability=p) for i, (f, p) in
-            enumerate(zip(found, probs, strict=True))]
+    return [
+        GrainSource(*f, dataset_id=i, probability=p)
+        for i, (f, p) in enumerate(zip(found, probs, strict=True))
+    ]
 
 
 def episode_range(n: int, process_index: int, process_count: int, name: str) -> tuple[int, int]:

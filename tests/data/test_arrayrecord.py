@@ -45,7 +45,9 @@ def test_records_hold_the_standard_trajectories(name, sim_root, bridge_dir, tmp_
         _same_trajectory(g, w)
     split = info.splits["train"]
     assert split.num_steps == [len(w["action"]) for w in want]
-    assert split.shard_lengths == [3] * (len(want) // 3) + ([len(want) % 3] if len(want) % 3 else [])
+    assert split.shard_lengths == [3] * (len(want) // 3) + (
+        [len(want) % 3] if len(want) % 3 else []
+    )
     # Statistics: the tf.data path's numbers (same arrays, same ArrayStats.of).
     from gam_jax.data import stats
 

@@ -110,7 +110,10 @@ def test_mixture_weights_and_shares(data_root, ar_root, stats_dir):
     cfg = DataConfig(mixture=mix, data_dir=str(data_root), stats_dir=str(stats_dir))
     want = [s.probability for s in pipeline.open_sources(cfg, progress=False)]
     g = dataclasses.replace(
-        cfg, backend="grain", data_dir=str(ar_root), augment=AugmentConfig.none(8),
+        cfg,
+        backend="grain",
+        data_dir=str(ar_root),
+        augment=AugmentConfig.none(8),
         window=WindowConfig(H=1, C=2),
     )
     got = grain_pipeline.open_sources(g)
@@ -158,12 +161,18 @@ def test_augmented_samples_match_in_distribution(data_root, ar_root, stats_dir):
     )
     n = 12
     tf_l = Loader(pipeline.build(cfg))
-    a = _summary([{k: v[i] for k, v in b.items()} for b in (next(tf_l) for _ in range(n))
-                  for i in range(16)])
+    a = _summary(
+        [{k: v[i] for k, v in b.items()} for b in (next(tf_l) for _ in range(n)) for i in range(16)]
+    )
     g = dataclasses.replace(cfg, backend="grain", data_dir=str(ar_root))
     gr_l = GrainLoader(grain_pipeline.build(g, process_index=0, process_count=1))
-    b = _summary([{k: v[i] for k, v in bb.items()} for bb in (next(gr_l) for _ in range(n))
-                  for i in range(16)])
+    b = _summary(
+        [
+            {k: v[i] for k, v in bb.items()}
+            for bb in (next(gr_l) for _ in range(n))
+            for i in range(16)
+        ]
+    )
     # Augmentation is on in both: rotated-out corners are black, the focal length is
     # the resize's 32 / (32 * sqrt(0.9)) times the fixture's 0.9 * 32.
     assert a[:, 2].mean() > 0.001 and b[:, 2].mean() > 0.001

@@ -60,7 +60,7 @@ def test_resume_across_epochs_and_bad_checkpoints(cfg, tmp_path):
     flat = []
     for _ in range(12):  # 33 samples an epoch: 48 run into the second epoch
         next(a)
-        flat += list(zip(a.last_meta.episode, a.last_meta.frame.tolist()))
+        flat += list(zip(a.last_meta.episode, a.last_meta.frame.tolist(), strict=True))
     assert len(set(flat[:33])) == 33  # every sample once per epoch
     assert set(flat[33:]) <= set(flat[:33])
     assert flat[33:] != flat[: len(flat) - 33]  # ... in a new order each epoch
@@ -109,3 +109,35 @@ def test_resume_inside_the_orbax_checkpoint(cfg, tmp_path):
     np.testing.assert_array_equal(got_state["w"], state["w"])
     for w in want:
         _same(next(restored), w)
+
+
+def test_worker_processes_give_the_same_batches_and_resume(cfg, tmp_path):
+    workers = dataclasses.replace(cfg, grain_workers=2)
+    a = _loader(workers)
+    for _ in range(2):
+        next(a)
+    a.save(tmp_path / "w")
+    want = [next(a) for _ in range(2)]
+    a.close()
+    b = _loader(workers)
+    b.restore(tmp_path / "w")
+    for w in want:
+        _same(next(b), w)
+    b.close()
+    threads = _loader(cfg)  # the stream is a function of the position: same batches
+    ref = [next(threads) for _ in range(4)]
+    for w, r in zip(want, ref[2:], strict=True):
+        _same(w, r)
+
+
+def test_config_and_wrong_directory_errors(data_root):
+    with pytest.raises(ValueError, match="backend must be one of"):
+        DataConfig(backend="torch")
+    with pytest.raises(ValueError, match="grain_workers"):
+        DataConfig(grain_workers=-1)
+    # TFRecord datasets given to the grain backend: the error says what to run.
+    tf_dir = DataConfig(
+        mixture=MixtureConfig(datasets=("mimicgen_fix",)), data_dir=str(data_root), backend="grain"
+    )
+    with pytest.raises(grain_pipeline.DataError, match="convert_arrayrecord"):
+        grain_pipeline.open_sources(tf_dir)
