@@ -241,18 +241,24 @@ def rotate(x: np.ndarray, angle_deg: float, scale: float = 1.0) -> np.ndarray:
     """(n, S, S, ch) rotated about the centre, bilinear, zeros outside -> float32.
 
     ``x`` may be uint8: each tap is gathered as bytes and converted after (a quarter of
-    the memory traffic), ``x / scale`` exactly as if it had been converted first.
+    the memory traffic), ``x / scale`` exactly as if it had been converted first. The
+    frames are laid out pixel-major, (S * S, n * ch), so one gather moves every frame's
+    and channel's value of a source pixel at once.
     """
     n, size, ch = x.shape[0], x.shape[1], x.shape[-1]
-    flat = x.reshape(n, size * size, ch)
+    flat = np.ascontiguousarray(x.reshape(n, size * size, ch).transpose(1, 0, 2))
+    flat = flat.reshape(size * size, n * ch)
+    g = np.empty_like(flat)
     out = np.zeros(flat.shape, np.float32)
+    tmp = np.empty(flat.shape, np.float32)
     for row, col, w in A.rotation_taps(size, np.float32(angle_deg), NP):
-        g = np.take(flat, (row * size + col).reshape(-1), axis=1).astype(np.float32)
+        np.take(flat, (row * size + col).reshape(-1), axis=0, out=g, mode="clip")
+        tmp[...] = g
         if scale != 1.0:
-            g /= np.float32(scale)
-        g *= w.reshape(1, -1, 1)
-        out += g
-    return out.reshape(x.shape)
+            tmp /= np.float32(scale)
+        tmp *= w.reshape(-1, 1)
+        out += tmp
+    return out.reshape(size * size, n, ch).transpose(1, 0, 2).reshape(x.shape)
 
 
 # --- per frame ---------------------------------------------------------------------------
@@ -333,9 +339,12 @@ def finish_view(frames, valid, angle, jitter_u, cfg: AugmentConfig, rotate_it: b
         return out
     f = frames[keep]
     x = rotate(f, angle, 255.0) if rotate_it else f.astype(np.float32) / np.float32(255.0)
-    if cfg.jitters:
-        x = A.color_jitter(x, jitter_u[keep].astype(np.float32), cfg, NP).astype(np.float32)
-    out[keep] = A.to_uint8(x, NP)
+    u = jitter_u[keep].astype(np.float32)
+    for i, j in enumerate(keep):
+        # One frame at a time: the jitter's temporaries then stay in cache (1.4x faster
+        # than the whole view at once; the math is per frame, so the values are the same).
+        y = A.color_jitter(x[i : i + 1], u[i : i + 1], cfg, NP) if cfg.jitters else x[i : i + 1]
+        out[j] = A.to_uint8(y, NP)[0]
     return out
 
 
