@@ -21,6 +21,12 @@ CPU-second of this process (less sensitive to other jobs sharing the cores). Sta
 * ``device_split``: host part of ``on_device`` mode (rotation and jitter left to jit);
 * ``jit_finish_cpu``: that jitted finish (``gam_jax.data.jit_augment``) on the CPU.
 
+``--backends tfds grain`` also runs the Grain backend (``DataConfig.backend="grain"``)
+on the same episodes, converted once into episode records in ArrayRecord
+(``gam_jax.data.to_arrayrecord``, under ``--work-dir``): stages ``grain_decode``,
+``grain_host_aug``, ``grain_host_aug_depth`` and ``grain_device_split`` mirror the ones
+above, decoding in Grain's reader threads of this process (so CPU seconds count them).
+
 Results go to ``--out`` (JSON with the machine, versions, date and load average).
 """
 
@@ -53,6 +59,10 @@ class Args:
     C: int = 8
     out: str | None = None
     skip_ops: bool = False
+    backends: tuple[str, ...] = ("tfds",)
+    """``tfds`` (the tf.data path) and/or ``grain`` (Grain over ArrayRecord)."""
+    grain_threads: int = 0
+    """Grain reader threads (0: one per visible core; more only contend on a busy host)."""
 
 
 SYNTH = {"taco_play": 24, "viola": 24, "mimicgen_bench": 16, "robocasa365_bench": 12}
@@ -89,6 +99,16 @@ def synthetic(work_dir: Path, T: int = 60) -> Path:
     shutil.rmtree(root / "downloads", ignore_errors=True)
     done.write_text("ok\n")
     return root
+
+
+def _uptime() -> str:
+    """``uptime``'s line: the host is shared, so every record says how busy it was."""
+    import subprocess
+
+    try:
+        return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+    except OSError:
+        return f"load average {os.getloadavg()}"
 
 
 class Meter:
@@ -205,6 +225,49 @@ def _counter(dataset):
     return step
 
 
+def grain_stages(args: Args, base, data_dir: Path, names, work: Path, variants, meter, fps, cores):
+    """The Grain backend's stages on ``names`` (converted to ArrayRecord once)."""
+    from gam_jax.data import episode_record, grain_pipeline, rlds
+    from gam_jax.data.errors import DataError
+    from gam_jax.data.grain_loader import GrainLoader
+    from gam_jax.data.to_arrayrecord import convert
+
+    ar = work / "arrayrecord" / data_dir.name
+    for name in names:
+        try:
+            episode_record.dataset_dir(ar, name)
+        except DataError:
+            print(f"converting {name} to ArrayRecord ...", flush=True)
+            convert(rlds.dataset_dir(data_dir, name), ar, name=name, progress=False)
+    threads = args.grain_threads or cores
+    gbase = dataclasses.replace(base, backend="grain", data_dir=str(ar), parallel=threads)
+    sources = grain_pipeline.open_sources(gbase)
+    stages, ckpt = {}, {}
+    for name, kw in variants.items():
+        print(f"stage grain_{name} ...", flush=True)
+        cfg = dataclasses.replace(gbase, **kw)
+        loader = GrainLoader(
+            grain_pipeline.build(cfg, sources=sources, process_index=0, process_count=1)
+        )
+
+        def step(loader=loader):
+            return len(next(loader)["dataset_id"])
+
+        stages[f"grain_{name}"] = rates(meter.run(step, args.seconds), fps, cores)
+        stages[f"grain_{name}"]["skipped"] = dict(loader.skipped)
+        stages[f"grain_{name}"]["peak_rss_mb"] = round(meter.peak / 2**20, 1)
+        if not ckpt:
+            path = work / "grain_ckpt_probe"
+            loader.save(path)
+            ckpt = {"bytes": sum(f.stat().st_size for f in path.rglob("*") if f.is_file())}
+            shutil.rmtree(path, ignore_errors=True)
+        del loader, step
+        gc.collect()
+        meter.peak = 0
+    ckpt["reader_threads"] = threads
+    return stages, ckpt, {s.name: round(s.probability, 4) for s in sources}
+
+
 def main(args: Args) -> dict:
     from gam_jax.data import jit_augment, pipeline
     from gam_jax.data.augment import AugmentConfig
@@ -212,6 +275,10 @@ def main(args: Args) -> dict:
     from gam_jax.data.loader import Loader
     from gam_jax.data.window import WindowConfig
 
+    unknown = sorted(set(args.backends) - {"tfds", "grain"})
+    if unknown or "tfds" not in args.backends:
+        raise SystemExit(f"--backends takes tfds [grain] (tfds always runs), got {args.backends}")
+    uptime_start = _uptime()
     work = Path(args.work_dir).expanduser()
     if args.data_dir:
         data_dir, names = Path(args.data_dir).expanduser(), args.datasets
@@ -300,6 +367,13 @@ def main(args: Args) -> dict:
     }
     shutil.rmtree(path, ignore_errors=True)
 
+    grain_ckpt, grain_mixture = None, None
+    if "grain" in args.backends:
+        g, grain_ckpt, grain_mixture = grain_stages(
+            args, base, data_dir, names, work, variants, meter, fps, cores
+        )
+        stages.update(g)
+
     import tensorflow as tf
     import tensorflow_datasets as tfds
 
@@ -324,10 +398,19 @@ def main(args: Args) -> dict:
         "shuffle_buffer": args.shuffle_buffer,
         "stages": stages,
         "iterator_checkpoint": ckpt,
+        "uptime_at_start": uptime_start,
+        "uptime_at_end": _uptime(),
         # ru_maxrss is KiB on Linux: the whole run, all stages and the synthetic writer.
         "peak_rss_mb_process": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "target": ">= 400 canonical 224x224 frames/s per core, pre-resized JPEG, augmentation on",
     }
+    if "grain" in args.backends:
+        import grain
+
+        result["name"] = "data_grain_cpu"
+        result["versions"]["grain"] = grain.__version__ if hasattr(grain, "__version__") else ""
+        result["grain_iterator_checkpoint"] = grain_ckpt
+        result["grain_mixture"] = grain_mixture
     if not args.skip_ops:
         print("per-op costs ...", flush=True)
         result["ops_cpu_ms_per_frame"] = op_costs()
@@ -345,6 +428,9 @@ def report(r: dict) -> None:
     peaks = {k: v.get("peak_rss_mb") for k, v in r["stages"].items()}
     print(f"peak RSS per stage (MiB) {peaks}; whole run {r['peak_rss_mb_process']} MiB")
     print(f"iterator checkpoint {r['iterator_checkpoint']}")
+    if "grain_iterator_checkpoint" in r:
+        print(f"grain iterator checkpoint {r['grain_iterator_checkpoint']}")
+    print(f"uptime at start: {r['uptime_at_start']}\nuptime at end:   {r['uptime_at_end']}")
     for k, v in r.get("ops_cpu_ms_per_frame", {}).items():
         print(f"  op {k:<28}{v:>8} CPU ms/frame")
 
