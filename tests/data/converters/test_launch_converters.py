@@ -89,3 +89,23 @@ def test_convert_robocasa_then_label_depth_cli(tmp_path, rlds_reader):
     assert np.array_equal(ep["steps"]["intrinsics_external"], np.zeros((3, 3, 3)))
     saved = json.loads((tmp_path / "b/rc/1.0.0/labelling.json").read_text())
     assert saved["config"]["label"]["model"] == "da3-small"
+
+
+def test_convert_mimicgen_cli_also_writes_arrayrecord(tmp_path):
+    from gam_jax.data import episode_record
+
+    fixtures.write_robomimic_hdf5(tmp_path / "stack_d1.hdf5", n_demos=2, T=4, image_size=16)
+    mod = _load("convert_mimicgen")
+    args = tyro.cli(
+        mod.Args,
+        args=[
+            "--inputs", str(tmp_path / "stack_d1.hdf5"),
+            "--out", str(tmp_path / "rlds"),
+            "--name", "mimicgen_cli",
+            "--convert.image-size", "28",
+            "--arrayrecord", str(tmp_path / "ar"),
+        ],
+    )  # fmt: skip
+    mod.main(args)
+    info = episode_record.Info.read(tmp_path / "ar/mimicgen_cli/1.0.0")
+    assert info.splits["train"].num_steps == [4, 4] and info.has_depth
