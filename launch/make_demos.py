@@ -7,13 +7,15 @@ camera-to-world extrinsics, proprio, actions in metres / radians with gripper +1
 language), readable through the data pipeline as dataset ``gam_sim``. Re-running an
 interrupted command resumes it (episodes already committed are skipped); a complete dataset
 is only rewritten with ``--overwrite``. A summary with the expert's success per task lands in
-``<out>/gam_sim/1.0.0/make_demos.json``. ``--arrayrecord DIR`` also writes the
-episode-record copy the Grain backend reads (``DIR/gam_sim/1.0.0/``, through
-``gam_jax.data.to_arrayrecord``: the same standardisation as the tf.data path).
+``<out>/gam_sim/1.0.0/make_demos.json``. ``--arrayrecord DIR`` also writes the episodes as
+the episode records the grain data backend reads (``DIR/gam_sim/1.0.0/``,
+``gam_jax.data.sim_records``: the trajectories converting the RLDS copy would give);
+``--no-rlds --arrayrecord DIR`` writes only those, without TensorFlow.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import sys
@@ -47,18 +49,21 @@ class Args:
     verbose: bool = False
     """Show Warp's messages (one line per kernel module loaded)."""
     arrayrecord: str | None = None
-    """Also write the dataset as episode records in ArrayRecord under this root (the
+    """Also write the episodes as episode records in ArrayRecord under this root (the
     ``grain`` data backend's format); resumable like the RLDS writing."""
+    rlds: bool = True
+    """Write the TFRecord RLDS dataset under ``out`` (needs TensorFlow); ``--no-rlds`` with
+    ``--arrayrecord`` writes only the episode records."""
 
 
 def main(args: Args) -> int:
     from tqdm.auto import tqdm
 
-    from gam_jax.data.writer import RLDSWriter
+    from gam_jax.data.sim_records import SimRecordWriter
     from gam_jax.sim import demos, tasks
     from gam_jax.sim.env import BatchedEnv, EnvConfig, SceneConfig
     from gam_jax.sim.evaluator import environment_info, write_json
-    from gam_jax.utils.cli import user_errors
+    from gam_jax.utils.cli import UserError, user_errors
 
     if not (args.name == "gam_sim" or args.name.startswith("gam_sim_")):
         print(
@@ -67,38 +72,64 @@ def main(args: Args) -> int:
             file=sys.stderr,
         )
     with user_errors():  # bad names, an existing dataset: one line, exit 2
+        if not (args.rlds or args.arrayrecord):
+            raise UserError("--no-rlds writes nothing: give --arrayrecord DIR as well")
         names = tasks.resolve_suite(args.suite)
         cfg = EnvConfig(scene=SceneConfig(robot=args.robot), image_size=args.image_size, depth=True)
-        writer = RLDSWriter(
-            os.path.expanduser(args.out),
-            args.name,
-            image_size=args.image_size,
-            overwrite=args.overwrite,
-            description="gam_jax MJX scripted-expert demonstrations",
-        )
+        writers = []
+        if args.rlds:
+            from gam_jax.data.writer import RLDSWriter
+
+            writers.append(
+                RLDSWriter(
+                    os.path.expanduser(args.out),
+                    args.name,
+                    image_size=args.image_size,
+                    overwrite=args.overwrite,
+                    description="gam_jax MJX scripted-expert demonstrations",
+                )
+            )
+        if args.arrayrecord:
+            writers.append(
+                SimRecordWriter(
+                    os.path.expanduser(args.arrayrecord),
+                    args.name,
+                    image_size=args.image_size,
+                    overwrite=args.overwrite,
+                )
+            )
     attempts = {n: 0 for n in names}
     wins = {n: 0 for n in names}
     t0 = time.time()
     plan = list(names) * args.episodes
     env = BatchedEnv(cfg, num_envs=args.num_envs, render=True)  # after the writer: fail fast
-    with writer as w:
+    with contextlib.ExitStack() as stack:
+        for w in writers:
+            stack.enter_context(w)
+
+        def done(eid):
+            return all(w.has_episode(eid) for w in writers)
+
         bar = tqdm(total=len(plan), desc="expert episodes", unit="ep")
         for i, (ep, eid, ok) in enumerate(
-            demos.rollouts(
-                env, names, args.episodes, seed=args.seed, chunk=args.chunk, skip=w.has_episode
-            )
+            demos.rollouts(env, names, args.episodes, seed=args.seed, chunk=args.chunk, skip=done)
         ):
             task = plan[int(eid.split("_")[1])] if ep is None else ep.task
             attempts[task] += 1
             wins[task] += bool(ok)
             if ep is not None:
-                w.add_episode(
-                    ep.episode_id, ep.steps, language=ep.language, task=ep.task, source=ep.source
-                )
+                for w in writers:  # each skips the ids it already has
+                    w.add_episode(
+                        ep.episode_id,
+                        ep.steps,
+                        language=ep.language,
+                        task=ep.task,
+                        source=ep.source,
+                    )
             bar.update(1)
             bar.set_postfix(success=f"{sum(wins.values()) / max(1, i + 1):.3f}")
         bar.close()
-        out_dir = w.dir
+        out_dir = writers[0].dir
     summary = {
         "args": dataclasses.asdict(args),
         "expert_success": {n: wins[n] / max(1, attempts[n]) for n in names},
@@ -110,14 +141,7 @@ def main(args: Args) -> int:
     write_json(out_dir / "make_demos.json", summary)
     for n in names:
         print(f"{n:24s} expert success {wins[n]}/{attempts[n]}")
-    print(f"wrote {sum(wins.values())} episodes to {out_dir}")
-    if args.arrayrecord:
-        from gam_jax.data.to_arrayrecord import convert
-
-        info = convert(
-            out_dir, os.path.expanduser(args.arrayrecord), name=args.name, overwrite=args.overwrite
-        )
-        print(f"wrote the ArrayRecord copy to {os.path.expanduser(args.arrayrecord)}/{info.name}")
+    print(f"wrote {sum(wins.values())} episodes to " + ", ".join(str(w.dir) for w in writers))
     return 0
 
 

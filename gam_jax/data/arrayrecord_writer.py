@@ -105,6 +105,18 @@ class EpisodeRecordWriter:
         p = self._path(split, index)
         return p.is_file() and p.with_name(p.name + ".json").is_file()
 
+    def committed(self, split: str) -> dict[int, list[str]]:
+        """{shard index: episode ids} of the committed shards of ``split``."""
+        pat = re.compile(
+            rf"^{re.escape(self.name)}-{re.escape(split)}\.array_record-(\d{{5}})\.json$"
+        )
+        out = {}
+        for p in self.dir.iterdir():
+            m = pat.match(p.name)
+            if m and self.shard_done(split, int(m.group(1))):
+                out[int(m.group(1))] = json.loads(p.read_text())["episode_ids"]
+        return out
+
     @contextlib.contextmanager
     def shard(self, split: str, index: int) -> Iterator[_ShardHandle]:
         """Writes shard ``index`` of ``split``; committed when the block exits cleanly."""
