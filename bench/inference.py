@@ -50,6 +50,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench import envinfo, fill  # noqa: E402
+from bench.stages import say  # noqa: E402
 from bench.timing import ClockSampler, Deadline, stats_ms  # noqa: E402
 from gam_jax.utils.flops import count_flops  # noqa: E402
 
@@ -456,7 +457,7 @@ def profile(args, params, dl) -> None:
         a, state = raw(params, state, *inputs)
     a.block_until_ready()
     jax.profiler.stop_trace()
-    print(f"profile: 5 steps of B={b} H={h} in {args.profile_dir}", flush=True)
+    say(f"profile: 5 steps of B={b} H={h} in {args.profile_dir}", flush=True)
 
 
 # ---------------------------------------------------------------------------- main
@@ -472,7 +473,7 @@ def shapes_only(args, record) -> None:
         counts = param_counts(cfg)
         flops = count_point_flops(model, ps, h)
         record["flops"][str(h)] = flops
-        print(f"{args.config} H={h}: params {counts['total']:,} ({args.dtype}); FLOPs per chunk "
+        say(f"{args.config} H={h}: params {counts['total']:,} ({args.dtype}); FLOPs per chunk "
               f"{flops['rollout'] / 1e12:.3f} T (with depth head "
               f"{flops['rollout_with_depth_head'] / 1e12:.3f} T); parts "
               + ", ".join(f"{k} {v / 1e9:.1f} G" for k, v in flops["parts"].items()),
@@ -494,7 +495,7 @@ def shapes_only(args, record) -> None:
                 / 2**30,
             }  # fmt: skip
             record["records"].append(rec)
-            print(f"  B={b:4d} H={h}: actions {tuple(actions.shape)}, state "
+            say(f"  B={b:4d} H={h}: actions {tuple(actions.shape)}, state "
                   f"{rec['state_gib']:.2f} GiB, state pytree kept: {same}", flush=True)  # fmt: skip
 
 
@@ -573,7 +574,7 @@ def main(argv=None) -> int:
     jax.block_until_ready(params)
     record["params_init_s"] = time.perf_counter() - t0
     n_params = sum(x.size for x in jax.tree_util.tree_leaves(params))
-    print(f"params: {n_params:,} on {jax.devices()[0]} in {record['params_init_s']:.1f} s",
+    say(f"params: {n_params:,} on {jax.devices()[0]} in {record['params_init_s']:.1f} s",
           flush=True)  # fmt: skip
     pshapes = abstract(params)
     compile_est = args.compile_estimate or (90.0 if args.config == "gam-giant" else 15.0)
@@ -598,9 +599,10 @@ def main(argv=None) -> int:
             record["records"].append(
                 {"name": "skipped", **base, "why": f"time budget ({dl.left():.0f} s left, ~{need:.0f} s needed)"}
             )  # fmt: skip
-            print(f"skip B={b} H={h} {attn}: {dl.left():.0f} s left", flush=True)
+            say(f"skip B={b} H={h} {attn}: {dl.left():.0f} s left", flush=True)
             save()
             continue
+        say(f"B={b} H={h} {attn}: compiling and timing ({dl.left():.0f} s left)")
         t0 = time.perf_counter()
         try:
             recs = measure_point(args, params, b, h, attn, pred_attn, dl)
@@ -614,7 +616,7 @@ def main(argv=None) -> int:
             record["records"].append(
                 {"name": "error", **base, "error": f"{type(e).__name__}: {str(e)[:1500]}"}
             )
-            print(f"B={b} H={h} {attn}: {type(e).__name__}: {str(e)[:300]}", flush=True)
+            say(f"B={b} H={h} {attn}: {type(e).__name__}: {str(e)[:300]}", flush=True)
             gc.collect()
             save()
             continue
@@ -626,7 +628,7 @@ def main(argv=None) -> int:
             add_rates(r, record["flops"][str(h)])
             record["records"].append(r)
         a, s, pp = recs
-        print(
+        say(
             f"B={b:4d} H={h} attn={attn:5s} act {a['median_ms']:8.2f} ms (p90 {a['p90_ms']:.2f}) "
             f"step {s['median_ms']:8.2f} ms (p90 {s['p90_ms']:.2f}) pipelined {pp['median_ms']:8.2f}"
             f" ms  {s['tflops']:6.1f} TFLOP/s  {s['chunks_per_s']:8.1f} chunks/s  first call "

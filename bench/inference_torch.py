@@ -46,6 +46,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench import envinfo  # noqa: E402
+from bench.stages import say  # noqa: E402
 from bench.timing import ClockSampler, Deadline, stats_ms  # noqa: E402
 
 SHAPES = {
@@ -387,7 +388,7 @@ def measure_point(args, mods, batch, history, device, dl, modes, emit):
                     one = prep[mode]["one_call_s"]
                     n = args.calls if batch == 1 else int(args.point_seconds / (2 * one))
                     per_round[mode] = max(1, max(args.min_calls, min(args.calls, n)) // args.rounds)
-                    print(f"torch B={batch} H={history} {mode}: ready in "
+                    say(f"torch B={batch} H={history} {mode}: ready in "
                           f"{prep[mode]['prepare_s']:.1f} s", flush=True)  # fmt: skip
                 need = 2 * per_round[mode] * prep[mode]["one_call_s"] + 5
                 if r > 0 and not dl.allows(need):
@@ -441,13 +442,13 @@ def main(argv=None) -> int:
         sync(device)
         record.update(build_s=time.perf_counter() - t0, params=n_params, **info)
         record["reference_src"] = str(reference_src())
-        print(f"reference GAM: {n_params:,} params on {device} in {record['build_s']:.1f} s",
+        say(f"reference GAM: {n_params:,} params on {device} in {record['build_s']:.1f} s",
               flush=True)  # fmt: skip
     except Exception as e:  # no reference checkout / package: say so, do not fail the run
         record["error"] = f"{type(e).__name__}: {e}"
         traceback.print_exc()
         save()
-        print(f"torch reference not run: {record['error']}")
+        say(f"torch reference not run: {record['error']}")
         return 0
     save()
     points = [tuple(int(v) for v in s.split(":")) for s in args.points.split(",") if s]
@@ -476,7 +477,7 @@ def main(argv=None) -> int:
         for r in recs:
             if "median_ms" in r:
                 extra = f" (device {r['device_median_ms']:.2f})" if "device_median_ms" in r else ""
-                print(f"torch B={b:4d} H={h} {r['mode']:10s} {r['name']:10s} "
+                say(f"torch B={b:4d} H={h} {r['mode']:10s} {r['name']:10s} "
                       f"{r['median_ms']:8.2f} ms{extra} p90 {r['p90_ms']:.2f}", flush=True)  # fmt: skip
         save()
     return 0

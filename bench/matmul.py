@@ -36,6 +36,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench import envinfo  # noqa: E402
+from bench.stages import say  # noqa: E402
 from bench.timing import ClockSampler, stats_ms  # noqa: E402
 
 FLAG_SETS = {
@@ -393,7 +394,7 @@ def main(argv=None) -> int:
         record["runs"].append(run)
         rows = _summary_rows(run)
         for fs, method, tflops in rows:
-            print(f"matmul {fs:15s} {method:24s} {tflops:9.2f} TFLOP/s", flush=True)
+            say(f"matmul {fs:15s} {method:24s} {tflops:9.2f} TFLOP/s", flush=True)
         record["clocks_after"] = envinfo.clocks_text()
         envinfo.write_record(args.out, record)  # after every worker: a timeout keeps these
     return 0

@@ -28,6 +28,12 @@ from pathlib import Path
 T0 = time.time()  # the process start, near enough: this module is imported first
 
 
+def say(*parts, sep: str = " ", **_print_kw) -> None:
+    """``print`` with the seconds since the process started in front: ``[  12.3 s] ...``
+    (flushed: a device call returns only what reached stdout before it was cut)."""
+    print(f"[{time.time() - T0:7.1f} s] " + sep.join(str(p) for p in parts), flush=True)
+
+
 class Stages:
     """Records (a list of dicts) in one JSON file, plus a log file of the progress lines."""
 
