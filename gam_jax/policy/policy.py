@@ -145,7 +145,7 @@ class PolicyConfig:
 # reuse one compilation.
 _language_jit = jax.jit(step_lib.language_state, static_argnums=0)
 _init_jit = jax.jit(step_lib.init_state, static_argnums=(0, 2, 3))
-_step_jit = jax.jit(step_lib.step, static_argnums=0, static_argnames="decode_horizon")
+_step_jit = jax.jit(step_lib.step, static_argnums=0, static_argnames=("decode_horizon", "phase"))
 
 
 class Policy:
@@ -193,8 +193,17 @@ class Policy:
         if config.predictor.use_language and language_encoder is None:
             raise ValueError("the model uses language: pass language_encoder")
         self.language_encoder = language_encoder
-        # (params, state, images, proprio, view) -> (actions, state): the compiled step.
-        self._step = functools.partial(_step_jit, self.model, decode_horizon=self.decode_horizon)
+        # (params, state, images, proprio, view) -> (actions, state): the compiled steps,
+        # one per phase (step_lib.step): the host counts the steps, so neither program
+        # waits mid-step for a device-side ``t < H``. ``_step`` is the steady state.
+        self._steps = {
+            ph: functools.partial(
+                _step_jit, self.model, decode_horizon=self.decode_horizon, phase=ph
+            )
+            for ph in ("grow", "slide")
+        }
+        self._step = self._steps["slide"]
+        self._t = 0  # steps since the reset, on the host
         self._state = None
         self._executed = None  # (N, C, A) normalised: the last C executed actions
         self._awaiting_executed = False
@@ -218,7 +227,7 @@ class Policy:
         """Steps taken since the last reset."""
         if self._state is None:
             raise RuntimeError("Policy.reset(instruction) must be called before act()")
-        return int(self._state["t"])
+        return self._t
 
     def reset(self, instruction: str | Sequence[str] | None = None) -> None:
         """Starts an episode in every environment.
@@ -252,6 +261,7 @@ class Policy:
         else:
             language = step_lib.Language(prefix=None, cross=None)
         self._state = _init_jit(self.model, language, self.num_envs, self.history)
+        self._t = 0
         g = self.config
         self._executed = np.zeros((self.num_envs, g.chunk, g.action_dim), np.float32)
         self._awaiting_executed = False
@@ -278,13 +288,15 @@ class Policy:
         proprio = obs["proprio"]
         if self.proprio_stats is not None:
             proprio = self.proprio_stats.normalize(proprio)
-        actions, self._state = self._step(
+        step = self._steps[step_lib.phase_for(self._t, self.history)]
+        actions, self._state = step(
             self.params,
             self._state,
             jnp.asarray(obs["images"]),
             jnp.asarray(proprio),
             jnp.asarray(obs["view_mask"]),
         )
+        self._t += 1
         norm = np.asarray(actions)
         self.last_actions_normalized = norm
         self._awaiting_executed = True

@@ -223,8 +223,23 @@ def _imagined_actions(model, params, state, n: int, horizon: int):
     return _decode_actions(model, params, seq["tokens"], seq["action"], seq["view"])[:, n - 1]
 
 
+PHASES = (None, "grow", "slide")
+
+
+def phase_for(t: int, history: int) -> str:
+    """The :func:`step` phase of step ``t`` (host-known: the steps since the reset)."""
+    return "grow" if t < history else "slide"
+
+
 def step(
-    model: GAM, params: dict, state: dict, images, proprio, view, decode_horizon: int | None = None
+    model: GAM,
+    params: dict,
+    state: dict,
+    images,
+    proprio,
+    view,
+    decode_horizon: int | None = None,
+    phase: str | None = None,
 ):
     """One policy step.
 
@@ -237,6 +252,10 @@ def step(
       view: (N, V) bool valid views.
       decode_horizon: None = decode the window; D (static) = decode windows shorter
         than D extended by imagined steps to D (see the module docstring).
+      phase: None = choose growing or sliding inside the program (``lax.cond`` on t);
+        ``"grow"`` (t < H) or ``"slide"`` (t >= H), static: the caller knows t
+        (:func:`phase_for`). On a GPU a ``cond`` copies its predicate to the host and
+        waits for it mid-step, so the steady-state ``"slide"`` program has none.
 
     Returns:
       (actions (N, C, A) normalised, new state).
@@ -246,13 +265,16 @@ def step(
     z = model.encode(params, images[:, None])[:, 0]
     proprio = proprio.astype(jnp.float32)
     view = view.astype(bool)
-    state = jax.lax.cond(
-        t < h,
-        lambda s: _grow(model, params, s, z, proprio, view),
-        lambda s: _slide(model, params, s, z, proprio, view),
-        state,
-    )
-    slot = jnp.minimum(t, h - 1)
+    if phase not in PHASES:
+        raise ValueError(f"step: phase must be one of {PHASES}, got {phase!r}")
+    grow = functools.partial(_grow, model, params, z=z, proprio=proprio, view=view)
+    slide = functools.partial(_slide, model, params, z=z, proprio=proprio, view=view)
+    if phase is None:
+        state = jax.lax.cond(t < h, grow, slide, state)
+    else:
+        state = grow(state) if phase == "grow" else slide(state)
+    # Sliding, the newest step is always slot H - 1: a static slot, no switch.
+    slot = h - 1 if phase == "slide" else jnp.minimum(t, h - 1)
     if decode_horizon is None:
         actions = _newest_actions(model, params, state, slot)
     else:
@@ -262,5 +284,9 @@ def step(
             else functools.partial(_newest_actions, model, params, slot=n - 1)
             for n in range(1, h + 1)
         ]
-        actions = jax.lax.switch(slot, branches, state)
+        actions = (
+            branches[slot](state)
+            if isinstance(slot, int)
+            else jax.lax.switch(slot, branches, state)
+        )
     return actions, {**state, "t": t + 1, "last_action": actions}

@@ -202,3 +202,35 @@ def test_policy_refuses_bad_use(setup):
     with pytest.raises(ValueError, match="action_stats have 3 dims"):
         Policy(cfg, params, NormStats(np.zeros(3), np.ones(3), np.ones(3, bool)), None,
                language_encoder=_language)  # fmt: skip
+
+
+def test_host_phase_equals_device_cond_and_has_no_cond(setup):
+    """``step(phase=...)`` chosen on the host gives what the in-program ``lax.cond`` gives,
+    and the steady-state ("slide") program holds no cond or switch (on a GPU each one
+    copies its predicate to the host and waits, mid-step)."""
+    import importlib
+
+    step_lib = importlib.import_module("gam_jax.policy.step")  # the package exports step()
+    cfg, params, policy, _, _ = setup
+    model = policy.model
+    emb, mask = _language(["a", "b"])
+    lang = step_lib.language_state(model, params, jnp.asarray(emb), jnp.asarray(mask))
+    s_cond = s_host = step_lib.init_state(model, lang, N, HIST)
+    f = jax.jit(step_lib.step, static_argnums=0, static_argnames=("decode_horizon", "phase"))
+    rng = np.random.default_rng(1)
+    for t in range(HIST + 2):
+        o = _obs(rng)
+        args = (jnp.asarray(o["images"]), jnp.asarray(PROPRIO_STATS.normalize(o["proprio"])),
+                jnp.asarray(o["view_mask"]))  # fmt: skip
+        a_cond, s_cond = f(model, params, s_cond, *args)
+        a_host, s_host = f(model, params, s_host, *args, phase=step_lib.phase_for(t, HIST))
+        np.testing.assert_allclose(np.asarray(a_host), np.asarray(a_cond), rtol=1e-5, atol=1e-6)
+    for horizon in (None, HIST):
+        jaxpr = str(jax.make_jaxpr(
+            lambda s, *a, h=horizon: step_lib.step(model, params, s, *a, decode_horizon=h, phase="slide")
+        )(s_host, *args))  # fmt: skip
+        assert " cond[" not in jaxpr and "cond(" not in jaxpr, horizon
+        auto = str(jax.make_jaxpr(lambda s, *a: step_lib.step(model, params, s, *a))(s_host, *args))
+        assert "cond" in auto  # the check above can fail
+    with pytest.raises(ValueError, match="phase"):
+        step_lib.step(model, params, s_host, *args, phase="slid")
