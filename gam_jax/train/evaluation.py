@@ -16,7 +16,8 @@ call and kept for the rest of the run; the policy step compiles once as well (th
 are an argument, not a constant). Its camera side is ``cfg.model.image_size`` and it
 executes ``cfg.model.chunk`` actions open loop per policy call. At most ``eval.num_envs``
 worlds run together, never more than there are episodes
-(:func:`gam_jax.sim.evaluator.batch_size`). Warp's info messages are turned off.
+(:func:`gam_jax.sim.evaluator.batch_size`). Warp's messages follow
+:mod:`gam_jax.utils.console` (quiet unless ``--verbose``).
 
 Multi-host: gathering the params is a collective, so every process calls the evaluator;
 only process 0 simulates (the others return ``{}`` and wait at the next step's
@@ -37,8 +38,10 @@ would evaluate, not the in-memory state) and runs :func:`gam_jax.sim.report.eval
 ``WORKDIR/eval/{report.json, rollouts.mp4, rollouts.png}`` as ``launch/evaluate.py`` does.
 
 Layering: this module sits at the top of ``gam_jax.train`` (beside ``trainer.py``, which
-imports it lazily and only when ``eval.every > 0``); it imports ``gam_jax.sim`` and
-``gam_jax.policy``, and the MJX-Warp environment only when the first evaluation runs.
+imports it lazily and only when ``eval.every > 0``); the helpers both need (host params,
+normalisation statistics) live in :mod:`gam_jax.train.policies`, so this module never imports
+the trainer. It imports ``gam_jax.sim`` and ``gam_jax.policy``, and the MJX-Warp environment
+only when the first evaluation runs.
 """
 
 from __future__ import annotations
@@ -53,7 +56,7 @@ import numpy as np
 
 from gam_jax.sim import evaluator as sim_eval
 from gam_jax.train.config import TrainConfig
-from gam_jax.train.trainer import _host_params, _norm_stats
+from gam_jax.train.policies import host_params, norm_stats
 
 PREFIX = "eval/"
 
@@ -103,7 +106,6 @@ def final_evaluation(
 
     from gam_jax.policy import load_policy
     from gam_jax.sim import report
-    from gam_jax.sim.cli import warp_verbosity
     from gam_jax.sim.controller import ControlConfig
     from gam_jax.sim.policies import GAMPolicy
 
@@ -126,7 +128,6 @@ def final_evaluation(
             return {**prev, "reused": True}
     policy = load_policy(policy_dir, num_envs=num_envs)
     control = ControlConfig()
-    warp_verbosity(False)
     from gam_jax.sim.env import BatchedEnv, EnvConfig  # MJX-Warp: a slow import, last
 
     env_cfg = EnvConfig(control=control, image_size=policy.config.image_size, depth=False)
@@ -177,7 +178,7 @@ class PeriodicEval:
         # Validated here, at the start of the run, not at the first evaluation step.
         self.sim_cfg = sim_config(cfg)
         self.num_envs = sim_eval.batch_size(self.sim_cfg, cfg.eval.num_envs)
-        self.action_stats, self.proprio_stats = _norm_stats(stats, cfg.eval_dataset)
+        self.action_stats, self.proprio_stats = norm_stats(stats, cfg.eval_dataset)
         if cfg.model.predictor.use_language and language is None:
             raise ValueError("PeriodicEval: the model uses language; pass the run's language")
         self.language = language
@@ -190,10 +191,9 @@ class PeriodicEval:
     def env(self):
         """The batched environment, built on first use (MJX-Warp; slow to build)."""
         if self._env is None:
-            from gam_jax.sim.cli import warp_verbosity
+            # Warp's lines follow gam_jax.utils.console's verbosity (BatchedEnv sets it up).
             from gam_jax.sim.env import BatchedEnv, EnvConfig
 
-            warp_verbosity(False)  # not a line per Warp kernel module in the training log
             env_cfg = EnvConfig(
                 control=self.control, image_size=self.cfg.model.image_size, depth=False
             )
@@ -219,7 +219,7 @@ class PeriodicEval:
 
     def __call__(self, state) -> dict[str, float]:
         """Success rates of ``state``'s params (``{}`` on processes other than 0)."""
-        params = _host_params(state)  # a collective on multi-host: every process calls it
+        params = host_params(state)  # a collective on multi-host: every process calls it
         if jax.process_index() != 0:
             return {}
         t0 = time.time()

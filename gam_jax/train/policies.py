@@ -1,0 +1,114 @@
+"""A training state as a policy: host params, normalisation, ``policy_STEP`` directories.
+
+Shared by the training loop (:mod:`gam_jax.train.trainer`, which writes a policy directory
+beside every checkpoint) and the periodic evaluation (:mod:`gam_jax.train.evaluation`, which
+rolls the current params out in the simulator); both import this module, neither the other.
+
+A policy directory is written into a temporary ``.policy_STEP.*`` directory and renamed
+(:func:`gam_jax.policy.checkpoint.save_policy`). A kill between the checkpoint's commit and
+that rename leaves the temporary and no ``policy_STEP``: :func:`remove_temporaries` clears
+the former and the trainer writes the latter again from the restored state on the rerun.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from gam_jax.models.da3.scan import unstack_blocks
+from gam_jax.train import state as state_lib
+from gam_jax.train.config import TrainConfig
+
+PREFIX = "policy_"
+
+
+def per_block(model):
+    """``model`` with the DA3 blocks unrolled (the layout of every file we read or write)."""
+    return model.replace(backbone=dataclasses.replace(model.backbone, scan=False))
+
+
+def norm_stats(stats: dict, name: str | None):
+    """(action, proprio) NormStats of dataset ``name`` (default: the first)."""
+    from gam_jax.normalization import NormStats
+
+    if not stats:
+        return NormStats.identity(7), NormStats.identity(7)
+    name = name or next(iter(stats))
+    if name not in stats:
+        raise ValueError(f"TrainConfig.eval_dataset={name!r} is not in the mixture {list(stats)}")
+    s = stats[name]
+    return NormStats.from_dataset_stats(s, "action"), NormStats.from_dataset_stats(s, "proprio")
+
+
+def host_params(state) -> dict:
+    """Full params as float32 numpy on every process (gathered across hosts)."""
+    params = state_lib.full_params(state)
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        params = multihost_utils.process_allgather(params, tiled=True)
+    return jax.tree_util.tree_map(lambda x: np.asarray(x, np.float32), jax.device_get(params))
+
+
+def policy_dir(workdir: str | Path, step: int) -> Path:
+    return Path(workdir) / f"{PREFIX}{step}"
+
+
+def write_policy(cfg: TrainConfig, state, step: int, stats: dict, language) -> Path:
+    """``workdir/policy_STEP``: a params-only policy directory (process 0 writes it; every
+    process calls this, the params gather is a collective)."""
+    from gam_jax.policy.checkpoint import save_policy
+
+    params = host_params(state)
+    out = policy_dir(Path(cfg.workdir).expanduser().resolve(), step)
+    if jax.process_index() != 0:
+        return out
+    action, proprio = norm_stats(stats, cfg.eval_dataset)
+    if cfg.model.backbone.scan:
+        params = {**params, "da3": unstack_blocks(params["da3"], cfg.model.backbone)}
+    model = per_block(cfg.model)
+    model = model.replace(backbone=dataclasses.replace(model.backbone, param_dtype="float32"))
+    bundle = language is not None and language.tokenizer == "bytes"
+    return save_policy(
+        out,
+        model,
+        params,
+        action,
+        proprio,
+        t5=None if language is None else language.source,
+        tokenizer="bytes" if language is None else language.tokenizer,
+        bundle_t5=bundle,
+        overwrite=True,
+    )
+
+
+def is_complete(directory: Path) -> bool:
+    """Whether ``directory`` is a finished policy directory (save_policy renames it into
+    place only after writing both files, so their presence means it is whole)."""
+    from gam_jax.policy.checkpoint import PARAMS_FILE, SPEC_FILE
+
+    return (directory / SPEC_FILE).is_file() and (directory / PARAMS_FILE).is_file()
+
+
+def remove_temporaries(workdir: Path) -> list[Path]:
+    """Removes the ``.policy_*`` temporaries a killed run left; returns them. Call it only
+    when no policy is being written (at the start of a run, on process 0)."""
+    gone = [d for d in Path(workdir).glob(f".{PREFIX}*") if d.is_dir()]
+    for d in gone:
+        shutil.rmtree(d, ignore_errors=True)
+    return gone
+
+
+def prune(workdir: Path, keep_steps: set[int]) -> None:
+    """Removes the policy directories whose step is not in ``keep_steps``."""
+    for d in Path(workdir).glob(f"{PREFIX}*"):
+        try:
+            step = int(d.name[len(PREFIX) :])
+        except ValueError:
+            continue
+        if step not in keep_steps:
+            shutil.rmtree(d, ignore_errors=True)
