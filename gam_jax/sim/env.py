@@ -25,6 +25,7 @@ from gam_jax.sim import controller, experts, perturb, scene, state, tasks
 from gam_jax.sim.controller import ControlConfig
 from gam_jax.sim.render import Renderer
 from gam_jax.sim.scene import SceneConfig
+from gam_jax.utils import console
 
 MAX_QVEL = 100.0  # rad/s or m/s: beyond this a world is considered unstable
 
@@ -109,7 +110,8 @@ class BatchedEnv:
         self.num_envs = N = int(num_envs)
         self.scene = sc = scene.build(config.scene)
         m = sc.model
-        self.mx = mjx.put_model(m, impl="warp")
+        console.init_warp()  # before Warp's first use: its start-up lines follow --verbose
+        self.mx = console.sim_overflow_warnings(mjx.put_model(m, impl="warp"))
         self._d0 = mjx.make_data(
             m,
             impl="warp",

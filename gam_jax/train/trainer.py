@@ -21,7 +21,6 @@ import dataclasses
 import functools
 import json
 import logging
-import shutil
 import signal
 import time
 from pathlib import Path
@@ -31,18 +30,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from gam_jax.data.handoff import to_global
-from gam_jax.models.da3.scan import stack_blocks, unstack_blocks
+from gam_jax.models.da3.scan import stack_blocks
 from gam_jax.models.gam import GAM
 from gam_jax.train import checkpoints as ckpt_lib
 from gam_jax.train import data as data_lib
 from gam_jax.train import flops as flops_lib
 from gam_jax.train import language as language_lib
-from gam_jax.train import optim
+from gam_jax.train import optim, policies
 from gam_jax.train import sharding as shard_lib
 from gam_jax.train import state as state_lib
 from gam_jax.train.config import TrainConfig
 from gam_jax.train.logging import Reporter, depth_panel
 from gam_jax.train.step import jit_step, make_step, model_batch
+from gam_jax.utils import console
 from gam_jax.utils.config import from_dict, to_dict
 
 log = logging.getLogger(__name__)
@@ -98,7 +98,7 @@ def initial_params(cfg: TrainConfig, rng) -> dict:
     init = cfg.init
     if not (init.gam or init.da3):
         return GAM(cfg.model).init(rng)
-    per_block = _per_block(cfg.model)  # files hold per-block names
+    per_block = policies.per_block(cfg.model)  # files hold per-block names
     if init.gam:
         params = _gam_params(cfg.replace(model=per_block), init.gam)
     else:
@@ -110,11 +110,6 @@ def initial_params(cfg: TrainConfig, rng) -> dict:
     if cfg.model.backbone.scan:
         params = {**params, "da3": stack_blocks(params["da3"], cfg.model.backbone)}
     return params
-
-
-def _per_block(model):
-    """``model`` with the DA3 blocks unrolled (the layout of every file we read or write)."""
-    return model.replace(backbone=dataclasses.replace(model.backbone, scan=False))
 
 
 def _gam_params(cfg: TrainConfig, source: str) -> dict:
@@ -138,66 +133,6 @@ def _gam_params(cfg: TrainConfig, source: str) -> dict:
     return params
 
 
-def _norm_stats(stats: dict, name: str | None):
-    """(action, proprio) NormStats of dataset ``name`` (default: the first)."""
-    from gam_jax.normalization import NormStats
-
-    if not stats:
-        return NormStats.identity(7), NormStats.identity(7)
-    name = name or next(iter(stats))
-    if name not in stats:
-        raise ValueError(f"TrainConfig.eval_dataset={name!r} is not in the mixture {list(stats)}")
-    s = stats[name]
-    return NormStats.from_dataset_stats(s, "action"), NormStats.from_dataset_stats(s, "proprio")
-
-
-def _host_params(state) -> dict:
-    """Full params as float32 numpy on every process (gathered across hosts)."""
-    params = state_lib.full_params(state)
-    if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-
-        params = multihost_utils.process_allgather(params, tiled=True)
-    return jax.tree_util.tree_map(lambda x: np.asarray(x, np.float32), jax.device_get(params))
-
-
-def write_policy(cfg: TrainConfig, state, step: int, stats: dict, language) -> Path:
-    """``workdir/policy_STEP``: a params-only policy directory (process 0 writes it)."""
-    from gam_jax.policy.checkpoint import save_policy
-
-    params = _host_params(state)
-    out = Path(cfg.workdir).expanduser() / f"policy_{step}"
-    if jax.process_index() != 0:
-        return out
-    action, proprio = _norm_stats(stats, cfg.eval_dataset)
-    if cfg.model.backbone.scan:
-        params = {**params, "da3": unstack_blocks(params["da3"], cfg.model.backbone)}
-    model = _per_block(cfg.model)
-    model = model.replace(backbone=dataclasses.replace(model.backbone, param_dtype="float32"))
-    bundle = language is not None and language.tokenizer == "bytes"
-    return save_policy(
-        out,
-        model,
-        params,
-        action,
-        proprio,
-        t5=None if language is None else language.source,
-        tokenizer="bytes" if language is None else language.tokenizer,
-        bundle_t5=bundle,
-        overwrite=True,
-    )
-
-
-def _prune_policies(workdir: Path, keep_steps: set[int]) -> None:
-    for d in workdir.glob("policy_*"):
-        try:
-            step = int(d.name.split("_", 1)[1])
-        except ValueError:
-            continue
-        if step not in keep_steps:
-            shutil.rmtree(d, ignore_errors=True)
-
-
 # ----------------------------------------------------------------------------- loop
 def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> dict:
     """Runs (or resumes) training; returns a summary dict (also ``workdir/summary.json``).
@@ -208,10 +143,14 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
         preemption would (tests use it).
       devices: the devices of the mesh (default: every device of every process).
     """
+    console.log_to_console()  # the resume and per-step lines below reach the console
     workdir = Path(cfg.workdir).expanduser().resolve()
     workdir.mkdir(parents=True, exist_ok=True)
     pidx, pcount = jax.process_index(), jax.process_count()
     is_main = pidx == 0
+    if is_main:  # no policy is being written yet: what a killed run left half-written goes
+        for d in policies.remove_temporaries(workdir):
+            log.info("removed %s (a policy directory a stopped run left unfinished)", d)
     mesh = shard_lib.make_mesh(cfg.mesh, devices)
     shard_lib.check_batch_divisible(cfg.batch_size, mesh)
     shapes = GAM(cfg.model).param_shapes()
@@ -251,7 +190,7 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
                 cfg, start, process_index=pidx, process_count=pcount, stats_override=stats or None
             )
         if is_main:
-            log.info("resumed from %s (step %d)", ckpts.step_dir(start), start)
+            log.info("resumed from %s (step %d of %d)", ckpts.step_dir(start), start, cfg.steps)
     else:
         start = 0
         loader = data_lib.make_loader(cfg, 0, process_index=pidx, process_count=pcount)
@@ -291,7 +230,9 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
             json.dumps(to_dict(cfg), indent=2, sort_keys=True) + "\n"
         )
     pending: list[tuple[int, dict]] = []  # (step, device metrics) not yet checked
-    losses: dict[int, float] = {}
+    # The loss of every step of the run, earlier calls included (kept in the checkpoints'
+    # meta, so a resume from any checkpoint has exactly the history of its steps).
+    losses: dict[int, float] = loss_history(meta) if resumed is not None else {}
     seen = np.zeros(len(getattr(loader, "names", [])) or 1, np.int64)
     step = start
     t_last, step_last = time.time(), start
@@ -308,6 +249,7 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
             else ("reseed" if cfg.source == "rlds" else "step"),
             "process_count": pcount,
             "skipped": int(state.skipped),
+            "losses": _history_json(losses, s),
         }
 
     def drain() -> dict:
@@ -337,11 +279,20 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
         drain()
         ckpts.save(s, state, meta_for(s), loader if exact_data else None)
         if cfg.checkpoint.policy:
-            write_policy(cfg, state, s, stats, language)
+            policies.write_policy(cfg, state, s, stats, language)
             if is_main:
                 ckpts.wait()
-                _prune_policies(workdir, set(ckpts.steps()) | {s})
+                policies.prune(workdir, set(ckpts.steps()) | {s})
 
+    # A policy directory lost to a kill between the checkpoint's commit and the policy's
+    # rename: written again from the restored state (every process: a collective gather).
+    if resumed is not None and cfg.checkpoint.policy and _agree_missing(workdir, start, pcount):
+        if is_main:
+            missing = policies.policy_dir(workdir, start)
+            log.info("writing %s (missing beside checkpoint %d)", missing, start)
+        policies.write_policy(cfg, state, start, stats, language)
+
+    compiled = False
     try:
         while step < cfg.steps:
             host = next(loader)
@@ -351,7 +302,16 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
             if language is not None:
                 batch["language_emb"], batch["language_mask"] = language(host["language"])
             batch = to_global(batch, batch_sh)
-            state, metrics = step_fn(state, batch)
+            if not compiled:  # the first call compiles (minutes for a large model)
+                reporter.message("compiling the train step...")
+                t_compile = time.time()
+                state, metrics = step_fn(state, batch)
+                jax.block_until_ready(metrics)
+                dt = time.time() - t_compile
+                reporter.message(f"compiled (and ran step {step + 1}) in {dt:.0f} s")
+                compiled = True
+            else:
+                state, metrics = step_fn(state, batch)
             step += 1
             pending.append((step, metrics))
             if step % cfg.log.every == 0 or step == cfg.steps:
@@ -395,7 +355,9 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
         "workdir": str(workdir),
         "start_step": start,
         "step": step,
+        "trained_steps": step - start,
         "stopped": stopped,
+        # The whole run's losses (earlier calls' steps from the checkpoint's history).
         "losses": [losses[s] for s in sorted(losses)],
         "loss_steps": sorted(losses),
         "checkpoints": str(ckpts.directory),
@@ -419,6 +381,36 @@ def _agree(received: str | None, step: int, every: int, process_count: int) -> b
 
     flags = multihost_utils.process_allgather(np.array(bool(received)))
     return bool(np.any(flags))
+
+
+def _agree_missing(workdir: Path, step: int, process_count: int) -> bool:
+    """Whether ``policy_STEP`` is missing or unfinished, as process 0 sees it (the others
+    may not share its file system but must join the gather that writes it)."""
+    missing = not policies.is_complete(policies.policy_dir(workdir, step))
+    if process_count == 1:
+        return missing
+    from jax.experimental import multihost_utils
+
+    return bool(multihost_utils.broadcast_one_to_all(np.array(missing)))
+
+
+def _history_json(losses: dict[int, float], upto: int) -> dict:
+    """The loss history up to step ``upto`` as JSON (non-finite losses as null)."""
+    steps = sorted(s for s in losses if s <= upto)
+    values = [losses[s] if np.isfinite(losses[s]) else None for s in steps]
+    return {"steps": steps, "values": values}
+
+
+def loss_history(meta: dict) -> dict[int, float]:
+    """``{step: loss}`` of every step up to a checkpoint, from its meta (empty for a
+    checkpoint written before the history was kept)."""
+    h = meta.get("losses") or {}
+    step = int(meta.get("step", 0))
+    return {
+        int(s): float("nan") if v is None else float(v)
+        for s, v in zip(h.get("steps", []), h.get("values", []), strict=True)
+        if int(s) <= step
+    }
 
 
 def _stats_from_meta(meta: dict) -> dict:
