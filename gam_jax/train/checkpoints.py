@@ -12,14 +12,22 @@ One step directory ``WORKDIR/checkpoints/<step>/`` holds three items, committed 
   in ``reseed`` mode nothing (the pipeline is rebuilt from (seed, step, process)).
 
 :meth:`Checkpoints.restore_latest` walks the complete checkpoints newest first and skips
-one that fails to restore (truncated or corrupt files), with a warning naming it.
+one that fails to restore (truncated or corrupt files), with one warning naming its
+directory and the array that failed. The skipped checkpoint is moved to
+``WORKDIR/checkpoints/unrestorable/STEP.TIME`` for inspection; only the newest
+:data:`KEEP_UNRESTORABLE` of those are kept.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import gc
 import logging
+import os
+import re
+import shutil
 import time
+import traceback
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +37,8 @@ import orbax.checkpoint as ocp
 from gam_jax.train.config import CheckpointConfig
 
 log = logging.getLogger(__name__)
+UNRESTORABLE = "unrestorable"  # where checkpoints that fail to restore are set aside
+KEEP_UNRESTORABLE = 2  # how many of them are kept (the newest)
 
 
 class LoaderHandler(ocp.CheckpointHandler):
@@ -135,30 +145,41 @@ class Checkpoints:
           (step, state, meta, loader) or None.
         """
         for step in reversed(self.steps()):
-            try:
-                loader = None
-                if loader_factory is not None:
-                    loader = loader_factory(self.read_meta(step))
-                state, meta = self.restore(step, abstract_state, loader)
-                return step, state, meta, loader
-            except Exception as e:  # truncated / corrupt files, a missing item
-                aside = self._set_aside(step)
-                log.warning(
-                    "checkpoint %s does not restore (%s: %s); moved to %s, trying the one before",
-                    self.step_dir(step),
-                    type(e).__name__,
-                    str(e).splitlines()[0][:300] if str(e) else "",
-                    aside,
-                )
+            out, error = self._try_restore(step, abstract_state, loader_factory)
+            if error is None:
+                return out
+            _quiet_abandoned_reads()
+            aside = self._set_aside(step)
+            log.warning(
+                "checkpoint %s does not restore (%s); its files are truncated or corrupt. "
+                "Moved to %s (the newest %d set-aside checkpoints are kept, older ones "
+                "deleted); resuming from the checkpoint before it",
+                self.step_dir(step),
+                error,
+                aside,
+                KEEP_UNRESTORABLE,
+            )
         return None
 
+    def _try_restore(self, step, abstract_state, loader_factory):
+        """((step, state, meta, loader), None), or (None, the error as one line)."""
+        try:
+            loader = None
+            if loader_factory is not None:
+                loader = loader_factory(self.read_meta(step))
+            state, meta = self.restore(step, abstract_state, loader)
+            return (step, state, meta, loader), None
+        except Exception as e:  # truncated / corrupt files, a missing item
+            return None, restore_error(e)
+
     def _set_aside(self, step: int) -> Path:
-        """Moves an unrestorable step out of the manager's view (kept for inspection), so
-        the run can write that step again."""
-        aside = self.directory / "unrestorable" / f"{step}.{int(time.time())}"
+        """Moves an unrestorable step out of the manager's view, so the run can write that
+        step again; the newest :data:`KEEP_UNRESTORABLE` such copies stay for inspection."""
+        aside = self.directory / UNRESTORABLE / f"{step}.{time.time_ns()}"
         if jax.process_index() == 0:
             aside.parent.mkdir(parents=True, exist_ok=True)
             self.step_dir(step).rename(aside)
+            prune_unrestorable(aside.parent, KEEP_UNRESTORABLE)
         if jax.process_count() > 1:
             from jax.experimental import multihost_utils
 
@@ -169,6 +190,71 @@ class Checkpoints:
     def close(self) -> None:
         self.manager.wait_until_finished()
         self.manager.close()
+
+
+def restore_error(e: BaseException, limit: int = 400) -> str:
+    """One readable line for a failed restore: the innermost cause's first line (for a
+    truncated file, TensorStore's "Error reading <array> ... byte range ... not valid"),
+    without the repr of the TensorStore spec that its outer exceptions embed."""
+    inner = e
+    seen = set()
+    while (inner.__cause__ or inner.__context__) is not None and id(inner) not in seen:
+        seen.add(id(inner))
+        inner = inner.__cause__ or inner.__context__
+    for err in (inner, e):
+        text = str(err).strip().splitlines()[0] if str(err).strip() else ""
+        text = re.split(r"\.?\s*See full TensorStore details", text)[0]
+        text = re.sub(r"<bound method [^>]*>", "", text).strip()
+        if text:
+            return f"{type(err).__name__}: {text[:limit]}"
+    return type(e).__name__
+
+
+def prune_unrestorable(directory: Path, keep: int) -> list[Path]:
+    """Deletes all but the newest ``keep`` set-aside checkpoints in ``directory``
+    (named ``STEP.TIME_NS``); returns those deleted."""
+
+    def written(p: Path) -> int:
+        try:
+            return int(p.name.rsplit(".", 1)[1])
+        except (IndexError, ValueError):
+            return 0
+
+    entries = sorted(directory.iterdir(), key=written)
+    old = entries[: max(0, len(entries) - keep)]
+    for p in old:
+        shutil.rmtree(p, ignore_errors=True)
+    return old
+
+
+class _AbandonedReads(logging.Filter):
+    """Drops asyncio's reports of a failed restore's abandoned reads.
+
+    When one array of a checkpoint fails to read, orbax gives up on the others; their
+    tasks end with exceptions nobody retrieves, and asyncio logs each one ("Task exception
+    was never retrieved", "Event loop is closed") whenever it is garbage collected, hundreds
+    for a large model, long after the one warning of :meth:`Checkpoints.restore_latest` said
+    all there is to say. Installed on asyncio's logger after the first failed restore; it
+    drops only records whose exception passed through orbax's code."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        while exc is not None:
+            frames = traceback.extract_tb(exc.__traceback__)
+            if any(f"{os.sep}orbax{os.sep}" in f.filename for f in frames):
+                return False
+            exc = exc.__cause__ or exc.__context__
+        return True
+
+
+_ABANDONED_READS = _AbandonedReads()
+
+
+def _quiet_abandoned_reads() -> None:
+    logger = logging.getLogger("asyncio")
+    if _ABANDONED_READS not in logger.filters:
+        logger.addFilter(_ABANDONED_READS)
+    gc.collect()  # most of those tasks go now, the rest whenever they are collected
 
 
 def abstract(tree, shardings):

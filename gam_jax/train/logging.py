@@ -53,7 +53,11 @@ class Reporter:
         if cfg.tensorboard:
             from tensorboardX import SummaryWriter
 
-            self._tb = SummaryWriter(str(workdir / "tb"))
+            # A resumed run's events replace those an earlier call wrote after start_step
+            # (steps it redoes), not add to them: TensorBoard drops the older files' events
+            # at or after a purge step.
+            purge = start_step + 1 if start_step else None
+            self._tb = SummaryWriter(str(workdir / "tb"), purge_step=purge)
         if cfg.wandb:
             try:
                 import wandb
@@ -74,16 +78,13 @@ class Reporter:
             self._tb.flush()
         if self._wandb is not None:
             self._wandb.log(values, step=step)
+        shown = console_values(values)
         if self._bar is not None:
-            shown = {k: f"{values[k]:.4g}" for k in CONSOLE if k in values}
-            for k in ("samples_per_s", "step_ms", "mfu"):
-                if k in values:
-                    shown[k] = f"{values[k]:.3g}"
             self._bar.set_postfix(shown, refresh=False)
             self._bar.n = step
             self._bar.refresh()
-        else:
-            parts = " ".join(f"{k}={v:.4g}" for k, v in values.items() if k in CONSOLE)
+        else:  # a line per log step (shown by gam_jax.utils.console's handler)
+            parts = " ".join(f"{k}={v}" for k, v in shown.items())
             log.info("step %d/%d %s", step, self.total, parts)
 
     def image(self, step: int, tag: str, image: np.ndarray) -> None:
@@ -112,6 +113,15 @@ class Reporter:
             self._tb.close()
         if self._wandb is not None:
             self._wandb.finish()
+
+
+def console_values(values: dict[str, float]) -> dict[str, str]:
+    """The scalars the console shows, formatted: losses (4 digits) then speed (3)."""
+    shown = {k: f"{values[k]:.4g}" for k in CONSOLE if k in values}
+    for k in ("samples_per_s", "step_ms", "mfu"):
+        if k in values:
+            shown[k] = f"{values[k]:.3g}"
+    return shown
 
 
 def depth_panel(pred: np.ndarray, true: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:

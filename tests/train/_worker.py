@@ -80,6 +80,18 @@ def main():
             workdir, steps=3, mesh=C.MeshConfig(data=2, fsdp=4, min_shard_mb=0), **_kwargs(opts)
         )
         out.update(train(cfg), process_index=jax.process_index(), process_count=jax.process_count())
+    elif scenario == "truncated_resume":
+        # The console of a run, then of its rerun after the newest checkpoint was cut short
+        # (as a user's terminal shows them: gam_jax.utils.console set up as an entry point).
+        from gam_jax.utils import console
+
+        console.setup(False)
+        kw = _kwargs(opts)
+        cfg = tiny.train_config(workdir, steps=4, **kw)
+        out["first"] = train(cfg)
+        print("=== rerun", flush=True)
+        truncate_newest(workdir, 4)
+        out["second"] = train(cfg.replace(steps=5))
     elif scenario == "train":
         cfg = tiny.train_config(workdir, **_kwargs(opts))
         out.update(train(cfg))
@@ -90,12 +102,24 @@ def main():
     os._exit(0)
 
 
+def truncate_newest(workdir, step: int) -> None:
+    """Cuts the largest file of checkpoint ``step``'s state to a third (a disk filled up)."""
+    from pathlib import Path
+
+    state = Path(workdir) / "checkpoints" / str(step) / "state"
+    files = sorted((f for f in state.rglob("*") if f.is_file()), key=lambda f: f.stat().st_size)
+    big = files[-1]
+    big.write_bytes(big.read_bytes()[: big.stat().st_size // 3])
+
+
 def _kwargs(opts: dict) -> dict:
     from gam_jax.train import config as C
 
     kw = dict(opts)
     if "checkpoint" in kw:
         kw["checkpoint"] = C.CheckpointConfig(**kw["checkpoint"])
+    if "log" in kw:
+        kw["log"] = C.LogConfig(**kw["log"])
     if "mesh" in kw:
         kw["mesh"] = C.MeshConfig(**kw["mesh"])
     return kw
