@@ -124,7 +124,7 @@ def report(
             "again to resume"
         )
     else:
-        print(f"trained {summary['step']} steps")
+        print(trained_line(summary))
     if summary["losses"]:
         first, last = summary["losses"][0], summary["losses"][-1]
         print(
@@ -161,6 +161,18 @@ def report(
         print(f"wall time     {sum(stages.values()) / 60:.1f} min ({times})")
     if cpu:
         print(f"CPU time      {sum(cpu.values()) / 60:.1f} min on {os.cpu_count()} cores")
+
+
+def trained_line(summary: dict) -> str:
+    """What this call trained; a resumed run says from where (its losses and plot cover
+    the whole run, earlier calls included)."""
+    start, step = summary.get("start_step", 0), summary["step"]
+    n = summary.get("trained_steps", step - start)
+    if not start:
+        return f"trained {n} steps"
+    if not n:
+        return f"nothing left to train: resumed at step {step}, the last step of the run"
+    return f"trained {n} steps ({start + 1}-{step}; resumed from the checkpoint of step {start})"
 
 
 def final_evaluation(cfg, summary: dict) -> dict | None:
@@ -204,9 +216,10 @@ def cpu_seconds() -> float:
 
 
 def main(argv: list[str] | None = None, default_preset: str = "demo") -> int:
-    from gam_jax.utils import cli
+    from gam_jax.utils import cli, console
 
     argv = sys.argv[1:] if argv is None else argv
+    console.setup(console.flag(argv))  # before JAX / TensorFlow load: --verbose or quiet
     if any(a in ("-h", "--help") for a in argv):
         parse(argv, default_preset)  # tyro prints the help and exits
     from gam_jax.train import distributed
@@ -223,7 +236,6 @@ def main(argv: list[str] | None = None, default_preset: str = "demo") -> int:
         cfg, _ = parse(argv, default_preset)
         if cfg.source == "rlds" and ensure_demo_data(cfg):
             timed("demonstrations", t0, c0)
-    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
     from gam_jax.train import train
 
     t0, c0 = time.time(), cpu_seconds()

@@ -7,7 +7,7 @@ nothing for JAX. Every module of ``gam_jax.data`` that needs TensorFlow calls
 
 from __future__ import annotations
 
-import os
+from gam_jax.utils import console
 
 _TF = None
 
@@ -16,7 +16,8 @@ def tf():
     """The ``tensorflow`` module, with GPUs (and TPUs) hidden from it."""
     global _TF
     if _TF is None:
-        os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+        # Quiet (its C++ log, deprecation warnings) unless GAM_VERBOSE=1: set before import.
+        console.quiet_libraries()
         import tensorflow
 
         try:

@@ -293,6 +293,9 @@ class TrainConfig:
     eval_dataset: str | None = None
     """Dataset whose normalisation statistics go into the policy directories (default:
     the first of the mixture)."""
+    verbose: bool = False
+    """Show the libraries' own messages (TensorFlow, absl, orbax, Warp, MJX); quiet by
+    default (``gam_jax.utils.console``)."""
 
     def __post_init__(self):
         m = self.model

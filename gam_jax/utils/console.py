@@ -57,7 +57,8 @@ def verbose() -> bool:
 
 
 def setup(verbose_: bool | None = None) -> bool:
-    """Sets the verbosity of this process and its children; returns it.
+    """Sets the verbosity of this process and its children and shows gam_jax's log lines
+    on the console; returns the verbosity. For an entry point, before its heavy imports.
 
     Args:
       verbose_: True / False, or None to keep the environment's ``GAM_VERBOSE`` (quiet when
@@ -66,15 +67,37 @@ def setup(verbose_: bool | None = None) -> bool:
     if verbose_ is None:
         verbose_ = verbose()
     os.environ[ENV] = "1" if verbose_ else "0"
-    if not verbose_:
-        for key, value in _QUIET_ENV.items():
-            os.environ.setdefault(key, value)  # a user's own setting wins
-        for name in _QUIET_LOGGERS:
-            logging.getLogger(name).setLevel(logging.ERROR)
-        for category in (DeprecationWarning, FutureWarning, PendingDeprecationWarning):
-            warnings.filterwarnings("ignore", category=category, module=_QUIET_WARNING_MODULES)
+    quiet_libraries()
     log_to_console(application=True)
     return verbose_
+
+
+def quiet_libraries() -> None:
+    """Applies the quiet settings of the module docstring unless ``GAM_VERBOSE=1``; for
+    library code that loads a noisy library (``gam_jax.data.tf_setup``) and may run without
+    an entry point's :func:`setup`."""
+    if verbose():
+        return
+    for key, value in _QUIET_ENV.items():
+        os.environ.setdefault(key, value)  # a user's own setting wins
+    for name in _QUIET_LOGGERS:
+        logging.getLogger(name).setLevel(logging.ERROR)
+    for category in (DeprecationWarning, FutureWarning, PendingDeprecationWarning):
+        warnings.filterwarnings("ignore", category=category, module=_QUIET_WARNING_MODULES)
+
+
+def flag(argv: list[str], name: str = "--verbose") -> bool | None:
+    """The value of a boolean tyro flag (``--verbose`` / ``--no-verbose``, the last one
+    wins) in raw ``argv``, or None when absent: read before the parser, whose imports are
+    the ones to quiet."""
+    value = None
+    neg = "--no-" + name[2:]
+    for a in argv:
+        if a == name or a == f"{name}=True":
+            value = True
+        elif a == neg or a == f"{name}=False":
+            value = False
+    return value
 
 
 class _Formatter(logging.Formatter):
