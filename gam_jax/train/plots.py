@@ -2,8 +2,9 @@
 
     loss_curve(summary["loss_steps"], summary["losses"], "runs/demo/plots/loss.png")
 
-The raw per-step loss is drawn light, its exponential moving average dark; the y axis is
-logarithmic when the losses span more than a factor of 10.
+The raw per-step loss is drawn light, its exponential moving average dark, each named in
+the legend with its last value (the console prints the raw one); the axes are labelled
+(step, loss) and the y axis is logarithmic when the losses span more than a factor of 10.
 """
 
 from __future__ import annotations
@@ -13,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-SIZE = (720, 420)  # pixels
-MARGIN = (64, 20, 24, 44)  # left, right, top, bottom
+SIZE = (720, 440)  # pixels
+MARGIN = (76, 20, 44, 44)  # left, right, top, bottom (room for the axis labels, legend)
 RAW, SMOOTH, AXIS, GRID = (170, 200, 235), (20, 80, 170), (40, 40, 40), (225, 225, 225)
 
 
@@ -53,6 +54,27 @@ def _log_ticks(lo: float, hi: float) -> list[float]:
     return out
 
 
+def legend(losses: np.ndarray, smooth: np.ndarray, span: int) -> tuple[str, str]:
+    """The two curves' legend entries with their last values: the raw per-step loss as the
+    console prints it (4 decimals) and its moving average, named as such (the two differ
+    and should not be confused)."""
+    raw = f"loss per step (first {losses[0]:.4f}, last {losses[-1]:.4f})"
+    avg = f"moving average over ~{span} steps (last {smooth[-1]:.4f})"
+    return raw, avg
+
+
+def _vertical_text(img, text: str, center: tuple[int, int], fill) -> None:
+    """``text`` rotated 90 degrees (reading upwards) centred at ``center`` on ``img``."""
+    from PIL import Image, ImageDraw
+
+    probe = ImageDraw.Draw(img)
+    w, h = int(probe.textlength(text)) + 2, 12
+    label = Image.new("RGB", (w, h), "white")
+    ImageDraw.Draw(label).text((1, 0), text, fill=fill)
+    label = label.rotate(90, expand=True)
+    img.paste(label, (center[0], center[1] - label.height // 2))
+
+
 def loss_curve(steps, losses, path: str | Path, title: str = "training loss") -> Path:
     """Writes the curve of ``losses`` (N,) over ``steps`` (N,) to ``path``; returns it.
 
@@ -67,7 +89,8 @@ def loss_curve(steps, losses, path: str | Path, title: str = "training loss") ->
     steps, losses = steps[keep], losses[keep]
     if not len(losses):
         raise ValueError("loss_curve: no finite loss to plot")
-    smooth = ema(losses, max(1, len(losses) // 20))
+    span = max(1, len(losses) // 20)
+    smooth = ema(losses, span)
     log_y = losses.min() > 0 and losses.max() / losses.min() > 10
     f = np.log10 if log_y else (lambda x: np.asarray(x, np.float64))
     y_lo, y_hi = float(f(losses.min())), float(f(losses.max()))
@@ -90,7 +113,7 @@ def loss_curve(steps, losses, path: str | Path, title: str = "training loss") ->
         py = top + (1 - (t - y_lo) / (y_hi - y_lo)) * ph
         d.line([(left, py), (left + pw, py)], fill=GRID)
         label = f"{10**t:.3g}" if log_y else f"{t:.3g}"
-        d.text((4, py - 6), label, fill=AXIS)
+        d.text((left - 8 - d.textlength(label), py - 6), label, fill=AXIS)
     for t in _ticks(x_lo, x_hi):
         px = left + (t - x_lo) / (x_hi - x_lo) * pw
         d.line([(px, top + ph), (px, top + ph + 4)], fill=AXIS)
@@ -103,8 +126,15 @@ def loss_curve(steps, losses, path: str | Path, title: str = "training loss") ->
         (p,) = xy(steps, losses)
         d.ellipse([p[0] - 3, p[1] - 3, p[0] + 3, p[1] + 3], fill=SMOOTH)
     scale = " (log scale)" if log_y else ""
-    d.text((left, 4), f"{title}{scale}: {losses[0]:.4g} -> {smooth[-1]:.4g}", fill=AXIS)
+    d.text((left, 4), f"{title}{scale}", fill=AXIS)
+    raw_text, smooth_text = legend(losses, smooth, span)
+    d.line([(left, 24), (left + 18, 24)], fill=RAW, width=2)
+    d.text((left + 24, 18), raw_text, fill=AXIS)
+    x2 = left + 24 + int(d.textlength(raw_text)) + 24
+    d.line([(x2, 24), (x2 + 18, 24)], fill=SMOOTH, width=2)
+    d.text((x2 + 24, 18), smooth_text, fill=AXIS)
     d.text((left + pw // 2 - 12, H - 16), "step", fill=AXIS)
+    _vertical_text(img, "loss" + (" (log)" if log_y else ""), (6, top + ph // 2), AXIS)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.png")

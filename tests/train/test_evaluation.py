@@ -168,6 +168,19 @@ def test_loss_curve_png(tmp_path):
     assert np.allclose(plots._log_ticks(np.log10(0.3), np.log10(5.3)), np.log10([0.5, 1, 2, 5]))
     with pytest.raises(ValueError, match="no finite loss"):
         plots.loss_curve([1, 2], [np.nan, np.inf], tmp_path / "x.png")
+    # A label left of the tick values (the y axis' "loss", drawn rotated): dark pixels in
+    # the strip x < 20 around the plot's middle height.
+    strip = img[plots.MARGIN[2] : plots.SIZE[1] - plots.MARGIN[3], :20]
+    assert (strip.sum(-1) < 300).sum() > 20
+
+
+def test_loss_curve_legend_names_raw_and_smoothed():
+    from gam_jax.train import plots
+
+    losses = np.array([4.0, 3.5, 3.3491])
+    raw, avg = plots.legend(losses, plots.ema(losses, 2), 2)
+    assert "per step" in raw and "last 3.3491" in raw  # the console's number, as printed
+    assert avg.startswith("moving average") and "3.3491" not in avg
 
 
 @pytest.mark.slow
