@@ -77,12 +77,26 @@ def main(args: Args) -> int:
     plan = list(names) * args.episodes
     env = BatchedEnv(cfg, num_envs=args.num_envs, render=True)  # after the writer: fail fast
     with writer as w:
-        bar = tqdm(total=len(plan), desc="expert episodes", unit="ep")
-        for i, (ep, eid, ok) in enumerate(
-            demos.rollouts(
-                env, names, args.episodes, seed=args.seed, chunk=args.chunk, skip=w.has_episode
-            )
-        ):
+        # Progress in simulated control steps: the worlds of a batch run together and
+        # often end together, so counting episodes would jump from 0 to the batch size.
+        total = demos.control_steps(names, args.episodes, args.num_envs, args.chunk)
+        bar = tqdm(total=total, desc="expert demos (compiling)", unit="step")
+
+        def on_steps(n: int) -> None:
+            if bar.desc.endswith("(compiling)"):
+                bar.set_description("expert demos", refresh=False)
+            bar.update(n)
+
+        runs = demos.rollouts(
+            env,
+            names,
+            args.episodes,
+            seed=args.seed,
+            chunk=args.chunk,
+            skip=w.has_episode,
+            on_steps=on_steps,
+        )
+        for i, (ep, eid, ok) in enumerate(runs):
             task = plan[int(eid.split("_")[1])] if ep is None else ep.task
             attempts[task] += 1
             wins[task] += bool(ok)
@@ -90,8 +104,8 @@ def main(args: Args) -> int:
                 w.add_episode(
                     ep.episode_id, ep.steps, language=ep.language, task=ep.task, source=ep.source
                 )
-            bar.update(1)
-            bar.set_postfix(success=f"{sum(wins.values()) / max(1, i + 1):.3f}")
+            rate = sum(wins.values()) / max(1, i + 1)
+            bar.set_postfix(episodes=f"{i + 1}/{len(plan)}", success=f"{rate:.3f}")
         bar.close()
         out_dir = w.dir
     summary = {

@@ -33,8 +33,34 @@ class Episode:
     source: str
 
 
+def _batches(task_names, episodes_per_task: int, num_envs: int):
+    """(plan, [(episode indices (N,), real (N,) bool)] per batch of ``num_envs`` worlds)."""
+    plan = np.tile(tasks.task_ids(task_names), episodes_per_task)
+    n = len(plan)
+    out = []
+    for start in range(0, n, num_envs):
+        idx = np.arange(start, start + num_envs)
+        real = idx < n
+        out.append((np.where(real, idx, n - 1), real))
+    return plan, out
+
+
+def control_steps(task_names, episodes_per_task: int, num_envs: int, chunk: int = 8) -> int:
+    """The control steps :func:`rollouts` reports through ``on_steps`` in all: per batch,
+    its longest task's step limit in whole chunks (a progress bar's total)."""
+    plan, batches = _batches(task_names, episodes_per_task, num_envs)
+    limits = tasks.max_steps_table()
+    return sum(-(-int(limits[plan[idx]].max()) // chunk) * chunk for idx, _ in batches)
+
+
 def rollouts(
-    env: BatchedEnv, task_names, episodes_per_task: int, seed: int = 0, chunk: int = 8, skip=None
+    env: BatchedEnv,
+    task_names,
+    episodes_per_task: int,
+    seed: int = 0,
+    chunk: int = 8,
+    skip=None,
+    on_steps=None,
 ) -> Iterator[tuple[Episode | None, str, bool]]:
     """Yields ``(episode or None, episode_id, success)`` for every planned episode.
 
@@ -46,24 +72,27 @@ def rollouts(
       chunk: control steps per jitted call.
       skip: optional predicate on an episode id; batches whose episodes all pass it are
         not simulated (resume).
+      on_steps: optional ``f(n)`` called after every ``n`` control steps of a batch (a
+        batch that ends early or is skipped reports the rest of its budget), so that
+        progress shows while a batch runs, not only when its episodes end together; they
+        add up to :func:`control_steps`.
     """
     if env.renderer is None or not env.config.depth:
         raise ValueError("make_demos needs a BatchedEnv with render=True and depth=True")
-    ids = tasks.task_ids(task_names)
-    plan = np.tile(ids, episodes_per_task)
-    n, N = len(plan), env.num_envs
+    N = env.num_envs
+    plan, batches = _batches(task_names, episodes_per_task, N)
     control = env.config.control
-    for start in range(0, n, N):
-        idx = np.arange(start, start + N)
-        real = idx < n
-        idx = np.where(real, idx, n - 1)
+    report = on_steps or (lambda n: None)
+    for idx, real in batches:
         eids = [f"episode_{i:07d}" for i in idx]
+        task = plan[idx]
+        budget = -(-int(tasks.max_steps_table()[task].max()) // chunk) * chunk
         if skip is not None and all(skip(e) for e, r in zip(eids, real, strict=True) if r):
             for e, r in zip(eids, real, strict=True):
                 if r:
                     yield None, e, True
+            report(budget)
             continue
-        task = plan[idx]
         s = env.reset(
             episode_keys(seed, idx),
             jnp.asarray(task),
@@ -74,11 +103,13 @@ def rollouts(
         # Per-world buffers, emitted as soon as the world is done (memory stays at the
         # unfinished worlds' steps; depth is kept as uint16 millimetres).
         bufs: dict[int, dict[str, list[np.ndarray]]] = {j: {} for j in np.flatnonzero(real)}
-        limit = int(tasks.max_steps_table()[task].max())
-        for _ in range(0, limit, chunk):
+        ran = 0
+        for _ in range(0, budget, chunk):
             if not bufs:
                 break
             s, mem, acts, obs, _ = env.run_expert(s, mem, steps=chunk, record=True)
+            ran += chunk
+            report(chunk)
             obs = {k: np.asarray(v) for k, v in obs.items()}
             obs["depth"] = depth_to_mm(obs["depth"])
             obs["action"] = np.asarray(acts)
@@ -107,7 +138,8 @@ def rollouts(
                     True,
                 )
         if bufs:  # cannot happen: every world is done by its task's step limit
-            raise RuntimeError(f"{[eids[j] for j in bufs]} did not finish in {limit} steps")
+            raise RuntimeError(f"{[eids[j] for j in bufs]} did not finish in {budget} steps")
+        report(budget - ran)
 
 
 def _episode_steps(cat: dict[str, np.ndarray], T: int, control) -> dict[str, np.ndarray]:
