@@ -93,9 +93,13 @@ def success_table(suites: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+STILL_MIN_WIDTH = 800  # pixels: rollouts.png is enlarged to at least this width
+
+
 def write_rollouts(results: dict[str, Any], out: str | Path, fps: float) -> dict[str, str]:
-    """``rollouts.mp4`` (the filmed episodes as a grid, green frame = success, red =
-    failure) and ``rollouts.png`` (its last frame) in ``out``; ``{}`` when nothing was
+    """``rollouts.mp4`` (the filmed episodes as a grid without empty tiles, green frame =
+    success, red = failure) and ``rollouts.png`` (its last frame, enlarged to at least
+    :data:`STILL_MIN_WIDTH` pixels) in ``out``; ``{}`` when nothing was
     filmed. Returns ``{"video": path, "still": path}``; without PyAV (``av``) only the
     still, with ``"video_error"`` saying why."""
     from gam_jax.sim import video
@@ -107,7 +111,9 @@ def write_rollouts(results: dict[str, Any], out: str | Path, fps: float) -> dict
     border = np.where(ok[:, None], np.array(video.GREEN), np.array(video.RED)).astype(np.uint8)
     tiles = np.stack([video.grid(f, border=border) for f in frames])
     out = Path(out)
-    files = {"still": str(video.write_png(out / "rollouts.png", tiles[-1]))}
+    # The still at a size one can look at (tiles of 96-128 px make a ~400 px grid).
+    still = video.upscaled(tiles[-1], STILL_MIN_WIDTH)
+    files = {"still": str(video.write_png(out / "rollouts.png", still))}
     try:
         files["video"] = str(video.write_mp4(out / "rollouts.mp4", tiles, fps=fps))
     except ImportError as e:  # PyAV missing (e.g. a bare GPU image): the still still comes

@@ -28,16 +28,35 @@ def grid(
     if frames.ndim != 4 or frames.shape[-1] != 3:
         raise ValueError(f"grid expects (K, H, W, 3) frames, got shape {frames.shape}")
     K, H, W, _ = frames.shape
-    cols = cols or int(np.ceil(np.sqrt(K)))
+    cols = cols or grid_cols(K)
     rows = int(np.ceil(K / cols))
     th, tw = H + 2 * pad, W + 2 * pad
-    out = np.zeros((rows * th, cols * tw, 3), np.uint8)
+    # Tiles past K (only when K has no near-square factoring) are grey, not black.
+    out = np.full((rows * th, cols * tw, 3), GREY, np.uint8)
     for k in range(K):
         r, c = divmod(k, cols)
         tile = out[r * th : (r + 1) * th, c * tw : (c + 1) * tw]
         tile[:] = GREY if border is None else border[k]
         tile[pad : pad + H, pad : pad + W] = frames[k]
     return out
+
+
+def grid_cols(k: int, max_aspect: float = 3.0) -> int:
+    """Tiles per row for ``k`` tiles: the smallest divisor of ``k`` at or above sqrt(k)
+    whose rows x cols has no empty tile and is at most ``max_aspect`` wide (8 -> 4 x 2,
+    9 -> 3 x 3, 12 -> 4 x 3); ceil(sqrt(k)) when there is none (7 -> 3, two left over)."""
+    root = int(np.ceil(np.sqrt(k)))
+    for c in range(root, k + 1):
+        if k % c == 0 and c / (k // c) <= max_aspect:
+            return c
+    return root
+
+
+def upscaled(image: np.ndarray, min_width: int = 800) -> np.ndarray:
+    """``image`` (H, W, 3) enlarged by the smallest whole factor that makes it at least
+    ``min_width`` wide (nearest neighbour: the rendered pixels stay sharp)."""
+    f = max(1, -(-min_width // image.shape[1]))
+    return np.repeat(np.repeat(image, f, axis=0), f, axis=1) if f > 1 else image
 
 
 def write_mp4(path: str | os.PathLike, frames: np.ndarray, fps: float = 20.0) -> Path:
