@@ -9,8 +9,10 @@ the command line a data geometry value that disagrees with the model is an error
 both fields (:func:`check_geometry_overrides`).
 
 Presets (:func:`get_config`): ``gam-giant-pretrain`` (the paper), ``gam-giant-posttrain``
-(the reference's post-training recipe), ``demo`` (gam-small, minutes on a CPU, ending in a
-simulator evaluation) and ``first-hour-gpu`` (the demo loop from scratch on one GPU).
+(the reference's post-training recipe; both on :func:`giant_model`), ``demo`` (gam-small,
+minutes on a CPU, ending in a simulator evaluation), ``first-hour-gpu`` (the demo loop from
+scratch on one GPU) and ``tiny`` (gam-tiny on synthetic batches: seconds to compile; the
+tests and notebooks start from it).
 """
 
 from __future__ import annotations
@@ -457,18 +459,45 @@ def _first_hour_gpu() -> TrainConfig:
     )
 
 
-def _giant_pretrain() -> TrainConfig:
-    """The paper: DA3-giant (converted weights), L_s 12, H 4, C 8, batch 1024, AdamW."""
-    model = gam.get_config("gam-giant")
-    # bf16 compute, fp32 masters; cuDNN flash attention where it runs, else the chunked
-    # exact path (CPU / TPU, fp32); every block rematerialised (the step fits at batch 8+).
-    # lax.scan over the blocks: with full remat the FSDP-8 step at 16 per device compiles to
-    # 40.2 GiB per device, 124.9 GiB unrolled (bench/results/train_memory_fsdp8_cpu.json).
+def _tiny() -> TrainConfig:
+    """gam-tiny (28 px, H 2, C 4) on synthetic batches: 4 steps, a checkpoint every 2, a
+    log line every step; it compiles in seconds on a CPU. The trainer's tests and the
+    notebooks start from it; a quick look at the loop: ``--preset tiny``."""
+    model = gam.get_config("gam-tiny")
+    return TrainConfig(
+        name="tiny",
+        workdir="runs/tiny",
+        model=model,
+        data=with_model_geometry(DataConfig(), model),
+        source="synthetic",
+        batch_size=8,
+        steps=4,
+        # Adam eps 1e-3: its first update is ~lr * sign(g), so an eps far below the
+        # gradients' round-off (|g| ~ 1e-7 on some entries) would turn reduction-order noise
+        # into lr-sized differences between meshes (the tests compare meshes).
+        optim=OptimConfig(lr=1e-3, eps=1e-3),
+        checkpoint=CheckpointConfig(every=2, keep=3),
+        log=LogConfig(every=1),
+    )
+
+
+def giant_model(history: int = 4) -> GAMConfig:
+    """The giant presets' model: gam-giant at bf16 compute with fp32 masters, cuDNN flash
+    attention where it runs (else the chunked exact path: CPU / TPU, fp32), every block
+    rematerialised (the step fits at batch 8+) and lax.scan over the DA3 blocks (with full
+    remat the FSDP-8 step at 16 per device compiles to 40.2 GiB per device, 124.9 GiB
+    unrolled: bench/results/train_memory_fsdp8_cpu.json)."""
+    model = gam.get_config("gam-giant", history=history)
     bb = dataclasses.replace(
         model.backbone, dtype="bfloat16", attn_impl="auto", remat="full", scan=True
     )
     pred = dataclasses.replace(model.predictor, dtype="bfloat16", attn_impl="auto", remat="full")
-    model = model.replace(backbone=bb, predictor=pred)
+    return model.replace(backbone=bb, predictor=pred)
+
+
+def _giant_pretrain() -> TrainConfig:
+    """The paper: DA3-giant (converted weights), L_s 12, H 4, C 8, batch 1024, AdamW."""
+    model = giant_model()
     data = DataConfig(resume="reseed", shuffle_buffer=50_000)
     return TrainConfig(
         name="gam-giant-pretrain",
@@ -499,7 +528,7 @@ def _giant_posttrain() -> TrainConfig:
     """The reference's post-training recipe: H 1, LR 5e-5 (head x10, predictor x0.2),
     warm-up 500, cosine to 1%, wd 0, clip 1.0, from a pretrained / imported GAM."""
     pre = _giant_pretrain()
-    model = pre.model.replace(history=1)
+    model = giant_model(history=1)
     # One benchmark dataset; our simulator's demonstrations by default. A LIBERO /
     # robomimic HDF5 set converted with launch/convert_mimicgen.py is named the same way:
     # --data.mixture.datasets mimicgen_libero10@/data/rlds/mimicgen_libero10/1.0.0
@@ -515,17 +544,15 @@ def _giant_posttrain() -> TrainConfig:
         data=with_model_geometry(data, model),
         batch_size=24,
         steps=150_000,
-        optim=OptimConfig(
+        # The pretraining optimiser (AdamW, no weight decay, clip 1.0, eps 1e-6, action
+        # head x10) with the post-training schedule and a slower predictor.
+        optim=dataclasses.replace(
+            pre.optim,
             lr=5e-5,
-            lr_mult_backbone=1.0,
             lr_mult_predictor=0.2,
-            lr_mult_action_head=10.0,
             schedule="cosine",
             warmup_steps=500,
             final_lr_fraction=0.01,
-            weight_decay=0.0,
-            clip_norm=1.0,
-            eps=1e-6,
         ),
         mesh=MeshConfig(data=-1, fsdp=1),
         init=InitConfig(gam="/ckpt/gam_pretrained.pt", allow_pickle=True),
@@ -533,6 +560,7 @@ def _giant_posttrain() -> TrainConfig:
 
 
 _PRESETS = {
+    "tiny": _tiny,
     "demo": _demo,
     "first-hour-gpu": _first_hour_gpu,
     "gam-giant-pretrain": _giant_pretrain,
@@ -562,6 +590,7 @@ __all__ = [
     "TrainConfig",
     "WindowConfig",
     "get_config",
+    "giant_model",
     "check_geometry_overrides",
     "with_model_geometry",
 ]

@@ -349,12 +349,44 @@ def _small() -> GAMConfig:
     )
 
 
-_PRESETS = {"gam-giant": _giant, "gam-small": _small}
+def _tiny() -> GAMConfig:
+    """The smallest GAM the project runs: DA3-small cut to 10 blocks of width 64 (named
+    ``da3-tiny``; no released weights have this shape) and a 1-layer predictor, at 28 px
+    with H 2, C 4, no depth loss. It compiles in seconds on a CPU: the tests and the notebooks use it
+    (``get_config("gam-tiny", image_size=56, chunk=8)`` for a larger image or chunk)."""
+    bb = get_da3_config(
+        "da3-small",
+        width=64,
+        heads=2,
+        ffn_hidden=128,
+        depth=10,
+        alt_start=2,
+        out_layers=(3, 5, 7, 9),
+        head_features=16,
+        head_out_channels=(8, 16, 32, 32),
+    )
+    return GAMConfig(
+        name="gam-tiny",
+        backbone=dataclasses.replace(bb, name="da3-tiny"),
+        predictor=PredictorConfig(
+            width=64, depth=1, heads=2, ffn_hidden=128, language_len=8, language_dim=16
+        ),
+        # No future-depth loss by default: the cheapest step (turn it on with
+        # loss.lambda_depth when the data has depth).
+        loss=LossConfig(lambda_depth=0.0),
+        image_size=28,
+        history=2,
+        chunk=4,
+    )
+
+
+_PRESETS = {"gam-giant": _giant, "gam-small": _small, "gam-tiny": _tiny}
 CONFIG_NAMES: tuple[str, ...] = tuple(_PRESETS)
 
 
 def get_config(name: str, **overrides) -> GAMConfig:
-    """The preset ``name`` (``gam-giant`` or ``gam-small``) with top-level field overrides."""
+    """The preset ``name`` (``gam-giant``, ``gam-small`` or ``gam-tiny``) with top-level
+    field overrides."""
     if name not in _PRESETS:
         raise ValueError(f"unknown GAM config {name!r}; choose one of {list(CONFIG_NAMES)}")
     return _PRESETS[name]().replace(**overrides)
