@@ -68,9 +68,12 @@ def main():
         small = big.replace(mesh=C.MeshConfig(data=1, fsdp=2, min_shard_mb=0))
         second = train(small, devices=devs[:2])
         ref = train(big.replace(workdir=f"{workdir}/ref"))
+        # The resumed call's summary holds the whole run: steps 1-2 from the checkpoint.
+        steps, losses = second["loss_steps"], second["losses"]
         out.update(
             first=first["losses"],
-            second=second["losses"],
+            second=[v for s, v in zip(steps, losses, strict=True) if s > second["start_step"]],
+            second_history=[v for s, v in zip(steps, losses, strict=True) if s <= 2],
             ref=ref["losses"],
             second_start=second["start_step"],
         )

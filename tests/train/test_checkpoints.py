@@ -253,6 +253,6 @@ def test_sigterm_saves_a_restorable_checkpoint(tmp_path, t5_dir):
 
 def test_restore_onto_a_different_mesh(tmp_path):
     out = run_worker("restore_mesh", tmp_path)
-    assert out["second_start"] == 2
+    assert out["second_start"] == 2 and out["second_history"] == out["first"]
     assert out["first"] == pytest.approx(out["ref"][:2], rel=1e-6)
     assert out["second"] == pytest.approx(out["ref"][2:], rel=1e-5)
