@@ -16,9 +16,11 @@ def tf():
     """The ``tensorflow`` module, with GPUs (and TPUs) hidden from it."""
     global _TF
     if _TF is None:
-        # Quiet (its C++ log, deprecation warnings) unless GAM_VERBOSE=1: set before import.
+        # Quiet (its C++ log, deprecation warnings) unless GAM_VERBOSE=1: set before import;
+        # what its native start-up prints before its logging is set up is captured.
         console.quiet_libraries()
-        import tensorflow
+        with console.native_stderr_quiet():
+            import tensorflow
 
         try:
             tensorflow.config.set_visible_devices([], "GPU")

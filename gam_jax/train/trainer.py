@@ -6,7 +6,10 @@
 :func:`train` resumes by itself from the newest complete checkpoint in ``workdir``,
 saves every ``checkpoint.every`` steps, at the end and on SIGTERM / SIGINT (then exits
 cleanly), writes a params-only policy directory beside every checkpoint
-(``workdir/policy_STEP``, evaluable with ``launch/evaluate.py``), and stops with
+(``workdir/policy_STEP``, evaluable with ``launch/evaluate.py``; one lost to a kill before
+its rename is written again on the rerun, see :mod:`gam_jax.train.policies`), keeps the
+loss of every step in the checkpoints' metadata (a resumed run's summary covers the whole
+run), and stops with
 :class:`NonFiniteError` on a non-finite loss or gradient (or skips the update,
 ``on_nonfinite="skip"``) without ever saving such a state.
 

@@ -7,10 +7,12 @@ quiet unless asked for.
 
 :func:`setup` is the one place that decides it. Quiet (the default) means:
 
-* native libraries: ``TF_CPP_MIN_LOG_LEVEL=3`` (TensorFlow's and XLA's C++ logs: the
-  ordering / "SEVERE STARVATION" lines of tf.data, absl's "log messages before
-  absl::InitializeLog()" line) and gRPC's, set only where the user has not set them, and
-  before those libraries load (they read them once);
+* native libraries: ``TF_CPP_MIN_LOG_LEVEL=3`` (TensorFlow's and XLA's C++ logs once they
+  are set up: the "SEVERE STARVATION" lines of tf.data) and gRPC's, set only where the user
+  has not set them, and before those libraries load (they read them once); what TensorFlow
+  prints while it loads, before its logging reads that variable (absl's "log messages
+  before absl::InitializeLog()" line, oneDNN's notice), is kept off the console
+  (:func:`native_stderr_quiet` around the import in ``gam_jax.data.tf_setup``);
 * Python loggers of TensorFlow (deprecations) and absl (orbax's "Waiting for previous save")
   at ERROR; TensorFlow's and TFDS' ``DeprecationWarning`` / ``FutureWarning`` ignored;
 * Warp (MJX's backend): its banner and per-module lines off and the CUDA-driver warning of its
@@ -37,6 +39,7 @@ import os
 import sys
 import tempfile
 import warnings
+from collections.abc import Iterator
 
 ENV = "GAM_VERBOSE"
 
@@ -45,8 +48,9 @@ _QUIET_ENV = {
     "TF_CPP_MIN_LOG_LEVEL": "3",  # TensorFlow / XLA C++ logs (tsl); errors still raise
     "GRPC_VERBOSITY": "ERROR",
 }
-# Python loggers set to ERROR when quiet.
-_QUIET_LOGGERS = ("tensorflow", "absl", "jax._src.xla_bridge")
+# Python loggers set to ERROR when quiet (not JAX's: "no GPU found, falling back to CPU"
+# is news a user needs).
+_QUIET_LOGGERS = ("tensorflow", "absl")
 # Modules whose deprecation / future warnings are hidden when quiet.
 _QUIET_WARNING_MODULES = r"(tensorflow|tensorflow_datasets|tf_keras|keras|absl)(\..*)?"
 
@@ -157,15 +161,27 @@ def log_to_console(level: int = logging.INFO, *, application: bool = False) -> N
 
 
 @contextlib.contextmanager
-def _native_stderr_captured():
-    """Sends file descriptor 2 (what C code prints) to a temporary file inside the block;
-    yields a function that reads what was captured."""
+def native_stderr_quiet() -> Iterator[None]:
+    """When quiet, keeps what C / C++ code prints to file descriptor 2 inside the block off
+    the console, for the native start-up of a library whose loggers are not configured yet
+    (TensorFlow's import prints absl's "log messages before absl::InitializeLog()" line and
+    oneDNN's notice whatever ``TF_CPP_MIN_LOG_LEVEL`` says; Warp's initialisation its
+    CUDA-driver warning). If the block raises, what was captured is printed with it.
+    Verbose: nothing is captured."""
+    if verbose():
+        yield
+        return
     sys.stderr.flush()
     saved = os.dup(2)
     with tempfile.TemporaryFile(mode="w+b") as tmp:
         os.dup2(tmp.fileno(), 2)
         try:
-            yield lambda: (tmp.seek(0), tmp.read().decode(errors="replace"))[1]
+            yield
+        except BaseException:
+            os.dup2(saved, 2)
+            tmp.seek(0)
+            os.write(2, tmp.read())
+            raise
         finally:
             os.dup2(saved, 2)
             os.close(saved)
@@ -174,28 +190,17 @@ def _native_stderr_captured():
 def init_warp() -> None:
     """Initialises Warp at the current verbosity: quiet hides its banner, its per-module
     lines and what its native start-up prints (on a machine without a GPU: "Could not find
-    or load the NVIDIA CUDA driver"); if the start-up fails, that text is shown with the
-    error. Warnings raised later still show."""
+    or load the NVIDIA CUDA driver"). Warnings raised later still show."""
     try:
         import warp
     except ImportError:  # pragma: no cover - no simulator installed
         return
-    loud = verbose()
     if hasattr(warp.config, "log_level"):  # warp >= 1.10
-        warp.config.log_level = warp.LOG_INFO if loud else warp.LOG_WARNING
+        warp.config.log_level = warp.LOG_INFO if verbose() else warp.LOG_WARNING
     else:  # older warp
-        warp.config.quiet = not loud
-    if loud:
+        warp.config.quiet = not verbose()
+    with native_stderr_quiet():
         warp.init()
-        return
-    with _native_stderr_captured() as captured:
-        try:
-            warp.init()
-        except BaseException:
-            text = captured()
-            if text:
-                os.write(2, text.encode())
-            raise
 
 
 def sim_overflow_warnings(mjx_model):

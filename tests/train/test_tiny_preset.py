@@ -36,3 +36,23 @@ def test_giant_presets_share_one_model_declaration():
     # The post-training optimiser is the pretraining one with its own schedule.
     assert (post.optim.eps, post.optim.clip_norm, post.optim.weight_decay) == (1e-6, 1.0, 0.0)
     assert post.optim.lr_mult_action_head == pre.optim.lr_mult_action_head == 10.0
+
+
+def test_evaluation_and_trainer_do_not_import_each_other():
+    """Their shared helpers live in gam_jax.train.policies; the trainer alone imports the
+    evaluation (lazily, when eval.every > 0)."""
+    import ast
+
+    def imports(name: str) -> set[str]:
+        """Modules ``gam_jax/train/<name>.py`` imports (``from a import b``: a and a.b)."""
+        tree = ast.parse((ROOT / "gam_jax" / "train" / f"{name}.py").read_text())
+        out = set()
+        for n in ast.walk(tree):
+            if isinstance(n, ast.ImportFrom) and n.module:
+                out |= {n.module} | {f"{n.module}.{a.name}" for a in n.names}
+            elif isinstance(n, ast.Import):
+                out |= {a.name for a in n.names}
+        return out
+
+    assert "gam_jax.train.trainer" not in imports("evaluation")
+    assert "gam_jax.train.policies" in imports("evaluation") & imports("trainer")
