@@ -261,8 +261,9 @@ def main(argv: list[str] | None = None, default_preset: str = "demo") -> int:
         "suites": None if evaluation is None else evaluation["suites"],
         "files": {**({} if evaluation is None else evaluation["files"]), **plots},
     }
-    path = Path(summary["workdir"]) / "report.json"
-    path.write_text(json.dumps(record, indent=1) + "\n")
+    from gam_jax.utils.files import write_text_atomic
+
+    write_text_atomic(Path(summary["workdir"]) / "report.json", json.dumps(record, indent=1) + "\n")
     report(summary, evaluation, stages, plots, cpu)
     return 0
 

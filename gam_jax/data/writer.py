@@ -73,6 +73,7 @@ from typing import Any
 import numpy as np
 
 from gam_jax.data import schema
+from gam_jax.utils.files import write_text_atomic
 
 log = logging.getLogger(__name__)
 
@@ -540,12 +541,7 @@ class _ShardHandle:
 
 
 def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".part")
-    with open(tmp, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    tmp.replace(path)
+    write_text_atomic(path, text)
 
 
 def _per_step(x, T: int, shape: tuple[int, ...], key: str, where: str) -> np.ndarray:

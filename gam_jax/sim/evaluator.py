@@ -24,6 +24,7 @@ import jax
 import numpy as np
 
 from gam_jax.sim import perturb, policies, tasks
+from gam_jax.utils.files import write_text_atomic
 
 
 @dataclasses.dataclass(frozen=True)
@@ -302,7 +303,4 @@ def write_json(path: str | os.PathLike, data: dict[str, Any]) -> Path:
             return clean(x.item())
         return x
 
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(clean(data), indent=2, sort_keys=False) + "\n")
-    tmp.replace(path)
-    return path
+    return write_text_atomic(path, json.dumps(clean(data), indent=2, sort_keys=False) + "\n")

@@ -47,6 +47,7 @@ from gam_jax.train.logging import Reporter, depth_panel
 from gam_jax.train.step import jit_step, make_step, model_batch
 from gam_jax.utils import console
 from gam_jax.utils.config import from_dict, to_dict
+from gam_jax.utils.files import write_text_atomic
 
 log = logging.getLogger(__name__)
 META_FORMAT = "gam_jax.train/1"
@@ -229,8 +230,8 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
     )
     signals = _Signals().install()
     if is_main:  # after the signal handlers: from here on SIGTERM means "save and stop"
-        (workdir / "config.json").write_text(
-            json.dumps(to_dict(cfg), indent=2, sort_keys=True) + "\n"
+        write_text_atomic(
+            workdir / "config.json", json.dumps(to_dict(cfg), indent=2, sort_keys=True) + "\n"
         )
     pending: list[tuple[int, dict]] = []  # (step, device metrics) not yet checked
     # The loss of every step of the run, earlier calls included (kept in the checkpoints'
@@ -369,7 +370,7 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
         "skipped_updates": int(state.skipped),
     }
     if is_main:
-        (workdir / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+        write_text_atomic(workdir / "summary.json", json.dumps(summary, indent=1) + "\n")
     return summary
 
 
