@@ -288,16 +288,15 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
                 ckpts.wait()
                 policies.prune(workdir, set(ckpts.steps()) | {s})
 
-    # A policy directory lost to a kill between the checkpoint's commit and the policy's
-    # rename: written again from the restored state (every process: a collective gather).
-    if resumed is not None and cfg.checkpoint.policy and _agree_missing(workdir, start, pcount):
-        if is_main:
-            missing = policies.policy_dir(workdir, start)
-            log.info("writing %s (missing beside checkpoint %d)", missing, start)
-        policies.write_policy(cfg, state, start, stats, language)
-
     compiled = False
     try:
+        # A policy directory lost to a kill between the checkpoint's commit and the policy's
+        # rename: written again from the restored state (every process: a collective gather).
+        if resumed is not None and cfg.checkpoint.policy and _agree_missing(workdir, start, pcount):
+            if is_main:
+                missing = policies.policy_dir(workdir, start)
+                log.info("writing %s (missing beside checkpoint %d)", missing, start)
+            policies.write_policy(cfg, state, start, stats, language)
         while step < cfg.steps:
             host = next(loader)
             if "dataset_id" in host:
