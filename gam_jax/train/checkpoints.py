@@ -26,6 +26,7 @@ import logging
 import os
 import re
 import shutil
+import sys
 import time
 import traceback
 from pathlib import Path
@@ -238,22 +239,45 @@ class _AbandonedReads(logging.Filter):
     drops only records whose exception passed through orbax's code."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        exc = record.exc_info[1] if record.exc_info else None
-        while exc is not None:
-            frames = traceback.extract_tb(exc.__traceback__)
-            if any(f"{os.sep}orbax{os.sep}" in f.filename for f in frames):
-                return False
-            exc = exc.__cause__ or exc.__context__
-        return True
+        return not _from_orbax(record.exc_info[1] if record.exc_info else None)
 
 
 _ABANDONED_READS = _AbandonedReads()
 
 
+def _from_orbax(exc: BaseException | None) -> bool:
+    while exc is not None:
+        frames = traceback.extract_tb(exc.__traceback__)
+        if any(f"{os.sep}orbax{os.sep}" in f.filename for f in frames):
+            return True
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
+class _AbandonedReadsHook:
+    """``sys.unraisablehook`` after a failed restore: drops the errors of its abandoned
+    reads, which TensorStore's threads report as "unraisable" when they finish after orbax
+    has closed the restore's event loop (each read's own error, then "Event loop is closed"
+    from asyncio's ``call_soon_threadsafe``: two tracebacks per array, ~50k lines for a
+    small model); anything else goes to the hook that was there before."""
+
+    def __init__(self, previous):
+        self.previous = previous
+
+    def __call__(self, unraisable) -> None:
+        exc = unraisable.exc_value
+        closed_loop = isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"
+        if not (closed_loop or _from_orbax(exc)):
+            self.previous(unraisable)
+
+
 def _quiet_abandoned_reads() -> None:
+    """Installs the two filters above (once); called after a restore failed."""
     logger = logging.getLogger("asyncio")
     if _ABANDONED_READS not in logger.filters:
         logger.addFilter(_ABANDONED_READS)
+    if not isinstance(sys.unraisablehook, _AbandonedReadsHook):
+        sys.unraisablehook = _AbandonedReadsHook(sys.unraisablehook)
     gc.collect()  # most of those tasks go now, the rest whenever they are collected
 
 

@@ -199,6 +199,39 @@ def test_abandoned_orbax_reads_are_not_reported_after_a_failed_restore():
     assert "mine.py" in "".join(traceback.format_exception(*shown[0].exc_info))
 
 
+def test_abandoned_reads_finishing_on_a_closed_loop_are_not_reported():
+    """TensorStore's threads report a failed restore's late reads as unraisable errors
+    ("Event loop is closed"); after a failed restore those are dropped, others still go to
+    the previous hook."""
+    import asyncio
+    import sys
+
+    from gam_jax.train import checkpoints as ckpt_lib
+
+    loop = asyncio.new_event_loop()
+    loop.close()
+
+    class LateRead:  # raises in __del__: Python reports it as unraisable
+        def __init__(self, closed: bool):
+            self.closed = closed
+
+        def __del__(self):
+            if self.closed:
+                loop.call_soon_threadsafe(print)  # RuntimeError: Event loop is closed
+            raise ValueError("mine")
+
+    seen = []
+    saved = sys.unraisablehook
+    sys.unraisablehook = lambda u: seen.append(repr(u.exc_value))
+    try:
+        ckpt_lib._quiet_abandoned_reads()
+        LateRead(True)
+        LateRead(False)
+    finally:
+        sys.unraisablehook = saved
+    assert seen == ["ValueError('mine')"]
+
+
 def test_rerun_writes_a_policy_directory_lost_to_a_kill(tmp_path, t5_dir):
     """Killed after checkpoint 2 committed but before policy_2 was renamed into place: the
     rerun writes policy_2 (the same params) and removes the temporary it left."""
