@@ -110,10 +110,26 @@ def main(args: Args) -> int:
         def done(eid):
             return all(w.has_episode(eid) for w in writers)
 
-        bar = tqdm(total=len(plan), desc="expert episodes", unit="ep")
-        for i, (ep, eid, ok) in enumerate(
-            demos.rollouts(env, names, args.episodes, seed=args.seed, chunk=args.chunk, skip=done)
-        ):
+        # Progress in simulated control steps: the worlds of a batch run together and
+        # often end together, so counting episodes would jump from 0 to the batch size.
+        total = demos.control_steps(names, args.episodes, args.num_envs, args.chunk)
+        bar = tqdm(total=total, desc="expert demos (compiling)", unit="step")
+
+        def on_steps(n: int) -> None:
+            if bar.desc.endswith("(compiling)"):
+                bar.set_description("expert demos", refresh=False)
+            bar.update(n)
+
+        runs = demos.rollouts(
+            env,
+            names,
+            args.episodes,
+            seed=args.seed,
+            chunk=args.chunk,
+            skip=done,
+            on_steps=on_steps,
+        )
+        for i, (ep, eid, ok) in enumerate(runs):
             task = plan[int(eid.split("_")[1])] if ep is None else ep.task
             attempts[task] += 1
             wins[task] += bool(ok)
@@ -126,8 +142,8 @@ def main(args: Args) -> int:
                         task=ep.task,
                         source=ep.source,
                     )
-            bar.update(1)
-            bar.set_postfix(success=f"{sum(wins.values()) / max(1, i + 1):.3f}")
+            rate = sum(wins.values()) / max(1, i + 1)
+            bar.set_postfix(episodes=f"{i + 1}/{len(plan)}", success=f"{rate:.3f}")
         bar.close()
         out_dir = writers[0].dir
     summary = {

@@ -7,7 +7,7 @@ nothing for JAX. Every module of ``gam_jax.data`` that needs TensorFlow calls
 
 from __future__ import annotations
 
-import os
+from gam_jax.utils import console
 
 _TF = None
 
@@ -16,8 +16,11 @@ def tf():
     """The ``tensorflow`` module, with GPUs (and TPUs) hidden from it."""
     global _TF
     if _TF is None:
-        os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-        import tensorflow
+        # Quiet (its C++ log, deprecation warnings) unless GAM_VERBOSE=1: set before import;
+        # what its native start-up prints before its logging is set up is captured.
+        console.quiet_libraries()
+        with console.native_stderr_quiet():
+            import tensorflow
 
         try:
             tensorflow.config.set_visible_devices([], "GPU")

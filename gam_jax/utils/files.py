@@ -4,12 +4,18 @@ and directories written atomically (staged beside the target, renamed when compl
     with atomic_directory(out, overwrite=False) as tmp:
         (tmp / "weights.bin").write_bytes(...)     # a crash here leaves nothing at ``out``
     data = read_json(out / "config.json", fmt="gam_jax.policy/1")
+
+Files written whole: ``write_text_atomic`` (a reader, or a rerun after a kill, sees
+the old file or the new one, never half of one).
+
+    write_text_atomic(workdir / "summary.json", json.dumps(summary))
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import os
 import shutil
 import stat
 import tempfile
@@ -79,3 +85,17 @@ def atomic_directory(out: str | Path, *, overwrite: bool) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
+    """Writes ``text`` to ``path`` through a temporary file in the same directory, flushed to
+    disk before it is renamed over ``path``; returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.name}.part")
+    with open(tmp, "w") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    tmp.replace(path)
+    return path

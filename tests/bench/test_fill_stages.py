@@ -35,7 +35,10 @@ def test_random_tree_keeps_layout_and_never_zeros():
 
 
 def test_random_train_state_zero_moments_distinct_buffers():
-    p = {"a": jax.ShapeDtypeStruct((64, 64), jnp.float32), "b": jax.ShapeDtypeStruct((64, 64), jnp.float32)}
+    p = {
+        "a": jax.ShapeDtypeStruct((64, 64), jnp.float32),
+        "b": jax.ShapeDtypeStruct((64, 64), jnp.float32),
+    }
     target = jax.eval_shape(
         lambda: TrainState(
             step=jnp.zeros((), jnp.int32), params=p, frozen={}, opt_state=(p, p),
