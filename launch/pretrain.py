@@ -75,14 +75,42 @@ def parse(argv: list[str], default_preset: str = "demo"):
     return cfg, preset
 
 
-def ensure_demo_data(cfg) -> bool:
-    """Writes the simulator's expert demonstrations if the demo dataset is missing;
-    whether it wrote them."""
-    mix = cfg.data.mixture
-    names = [s.name for s in mix.specs()]
-    root = Path(cfg.data.data_dir).expanduser()
-    if names != ["gam_sim"] or (root / "gam_sim").exists():
+T0 = time.time()  # elapsed seconds in the progress lines count from the process start
+
+
+def progress(msg: str) -> None:
+    """One progress line with the seconds since this process started (the first-hour
+    recipe's stages are read off these in a device log)."""
+    print(f"[{time.time() - T0:6.0f} s] {msg}", flush=True)
+
+
+def demo_data_missing(cfg, root: Path) -> bool:
+    """Whether the demonstrations must be (re)written into ``root``: RLDS (tfds backend)
+    counts as present once ``root/gam_sim`` exists, as before; episode records (grain)
+    only once their ``gam_episodes.json`` is written (make_demos resumes a part-written
+    dataset, so a run cut during the demonstrations picks up where it stopped)."""
+    base = root / "gam_sim"
+    if cfg.data.backend != "grain":
+        return not base.exists()
+    from gam_jax.data import episode_record as er
+    from gam_jax.utils.cli import UserError
+
+    if any((p / er.INFO_FILE).is_file() for p in base.glob("*")):
         return False
+    if any(base.glob("*/dataset_info.json")):
+        raise UserError(
+            f"{base} holds an RLDS dataset, but --data.backend grain reads episode records: "
+            f"point --data.data-dir at another directory (the demonstrations are then written "
+            f"there as records), convert it with launch/convert_arrayrecord.py, or use "
+            f"--data.backend tfds"
+        )
+    return True
+
+
+def demo_command(cfg, root: Path) -> list[str]:
+    """The ``launch/make_demos.py`` command that writes ``cfg.demos`` into ``root`` in the
+    format ``cfg.data.backend`` reads: RLDS for tfds, episode records without TensorFlow
+    (``--no-rlds --arrayrecord``) for grain."""
     demos = cfg.demos
     cmd = [
         sys.executable,
@@ -95,16 +123,32 @@ def ensure_demo_data(cfg) -> bool:
         str(demos.num_envs),
         "--image-size",
         str(max(demos.image_size, cfg.model.image_size)),
+        "--suite",
+        demos.suite,
     ]
-    print(
-        f"no dataset gam_sim in {root}: writing expert demonstrations\n  {' '.join(cmd)}",
-        flush=True,
+    if cfg.data.backend == "grain":
+        cmd += ["--no-rlds", "--arrayrecord", str(root)]
+    return cmd
+
+
+def ensure_demo_data(cfg) -> bool:
+    """Writes the simulator's expert demonstrations if the demo dataset is missing;
+    whether it wrote them."""
+    names = [s.name for s in cfg.data.mixture.specs()]
+    root = Path(cfg.data.data_dir).expanduser()
+    if names != ["gam_sim"] or not demo_data_missing(cfg, root):
+        return False
+    cmd = demo_command(cfg, root)
+    kind = "episode records" if cfg.data.backend == "grain" else "RLDS"
+    progress(
+        f"demonstrations: no dataset gam_sim in {root}: writing expert demonstrations "
+        f"({kind})\n  {' '.join(cmd)}"
     )
     t0 = time.time()
     # A separate process: MJX-Warp can hang the interpreter at exit, and training should
     # not share its memory.
     subprocess.run(cmd, check=True)
-    print(f"demonstrations written in {time.time() - t0:.0f} s", flush=True)
+    progress(f"demonstrations written in {time.time() - t0:.0f} s")
     return True
 
 
@@ -171,11 +215,11 @@ def final_evaluation(cfg, summary: dict) -> dict | None:
     from gam_jax.train.evaluation import final_evaluation as evaluate
 
     n = cfg.eval.final_episodes
-    print(
-        f"\nfinal evaluation: {n} episode{'s' * (n != 1)} per task of '{cfg.eval.final_suite}', "
+    print()
+    progress(
+        f"final evaluation: {n} episode{'s' * (n != 1)} per task of '{cfg.eval.final_suite}', "
         f"nominal + {list(cfg.eval.final_perturb)}; building the simulator (MJX-Warp compiles "
-        "its kernels on first use)",
-        flush=True,
+        "its kernels on first use)"
     )
     return evaluate(cfg, summary["policy"], Path(summary["workdir"]) / "eval")
 
@@ -231,9 +275,17 @@ def main(argv: list[str] | None = None, default_preset: str = "demo") -> int:
     from gam_jax.train import train
 
     t0, c0 = time.time(), cpu_seconds()
+    progress(
+        f"training: {cfg.name}, {cfg.steps} steps of batch {cfg.batch_size} from "
+        f"{cfg.data.data_dir} ({cfg.data.backend} backend)"
+    )
     with cli.user_errors(DataError):  # missing, empty or corrupt data, found at any step
         summary = train(cfg)
     timed("training", t0, c0)
+    progress(
+        f"training ended at step {summary['step']} in {stages['training']:.0f} s"
+        + (f" (stopped: {summary['stopped']})" if summary.get("stopped") else "")
+    )
     import jax
 
     if jax.process_index() != 0:
@@ -242,6 +294,7 @@ def main(argv: list[str] | None = None, default_preset: str = "demo") -> int:
     evaluation = final_evaluation(cfg, summary)
     if evaluation is not None:
         timed("evaluation", t0, c0)
+        progress(f"final evaluation done in {stages['evaluation']:.0f} s")
     plots = write_plots(summary)
     record = {
         "config": cfg.name,

@@ -235,6 +235,9 @@ class DemoConfig:
     image_size: int = 64
     """Rendered camera side; the model's image size when that is larger (the data
     pipeline crops and resizes to the model's)."""
+    suite: str = "all"
+    """Task suite or comma-separated task names to demonstrate (``all``: the ten tasks;
+    fewer make smoke tests and rehearsals short)."""
 
     def __post_init__(self):
         for f in ("episodes", "num_envs"):
@@ -376,6 +379,12 @@ def _demo() -> TrainConfig:
         predictor=dataclasses.replace(model.predictor, language_len=32, language_dim=64),
         # No teacher or real-world depth needed: the demos render depth in the simulator.
     )
+    # The demo stays on the tf.data backend (RLDS demonstrations): on this project's CPU,
+    # where TensorFlow is installed, its XLA-compiled augmentation costs 0.44x the grain
+    # path's numpy per frame (docs/data.md), which matters on 2 cores; the RLDS copy is also
+    # what the tfds-reading presets (gam-giant-posttrain on gam_sim) and launch/demo.py's
+    # next steps take, and the measured 12.5 minutes (docs/training.md) are of this path.
+    # `--data.backend grain` runs it without TensorFlow (demonstrations as episode records).
     data = DataConfig(
         mixture=MixtureConfig(datasets=("gam_sim",), gam_sim_weight=1.0),
         data_dir="runs/demo_data",
@@ -417,9 +426,14 @@ def _first_hour_gpu() -> TrainConfig:
     model = gam.get_config("gam-small", image_size=84, history=2, chunk=8)
     bb = dataclasses.replace(model.backbone, split_layer=0)
     model = model.replace(backbone=bb, predictor=demo.model.predictor)
+    # The grain backend: the GPU device image has no TensorFlow, so the demonstrations are
+    # written as episode records (make_demos --no-rlds --arrayrecord) and read by Grain.
+    # Its shuffle is global over the index of every sample (shuffle_buffer, episode_buffer
+    # and interleave are tf.data's and unused here); parallel -1 = Grain's reader threads.
     data = dataclasses.replace(
         demo.data,
-        data_dir="runs/first_hour_data",
+        data_dir="runs/first_hour_records",
+        backend="grain",
         shuffle_buffer=5000,
         episode_buffer=32,
         interleave=16,

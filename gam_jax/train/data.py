@@ -107,7 +107,13 @@ def make_loader(
 
 def check_datasets(cfg: TrainConfig) -> None:
     """The mixture's datasets exist, open, and their groups have weights (DataError
-    otherwise); cheap: metadata files only, no statistics."""
+    otherwise); cheap: metadata files only, no statistics. Through the backend that will
+    read them: the tf.data check imports TensorFlow, which the grain backend must not."""
+    if cfg.data.backend == "grain":
+        from gam_jax.data.grain_pipeline import open_sources
+
+        open_sources(cfg.data)  # each dataset's gam_episodes.json (statistics included)
+        return
     from gam_jax.data.pipeline import open_datasets
 
     open_datasets(cfg.data)
