@@ -4,12 +4,17 @@
 
 Reads ``RUN_DIR/report.json`` (stage wall times, written by ``launch/pretrain.py``),
 ``RUN_DIR/eval/report.json`` (the simulator's report; written by the final evaluation or by
-``launch/evaluate.py --out RUN_DIR/eval`` after a time-limited run) and
-``RUN_DIR/config.json``, and writes one record per suite: ``suite`` (``nominal``,
+``launch/evaluate.py --out RUN_DIR/eval`` after a time-limited run), ``RUN_DIR/config.json``
+and ``RUN_DIR/summary.json``, and writes one record per suite: ``suite`` (``nominal``,
 ``camera``, ...), ``level``, ``success_rate`` (a fraction, over every episode of every task
 of that suite), ``per_task``, ``episodes``, ``device``, ``config``, ``variant``,
-``train_minutes``, ``total_minutes``, ``steps``, the loss weights and the machine
-(:func:`bench.envinfo.environment`).
+``train_minutes``, ``total_minutes``, ``steps``, ``stopped`` (why training ended early, e.g.
+``SIGTERM`` from the time budget; null when it ran its steps), ``evaluated_by``, the loss
+weights and the machine (:func:`bench.envinfo.environment`).
+
+A run the budget cut before any evaluation still gets its records: one per suite the config
+asked for, ``success_rate`` null, ``episodes`` 0 and ``missing`` naming the files that were not
+written, so a device call always brings back what happened.
 """
 
 from __future__ import annotations
@@ -19,32 +24,75 @@ import json
 from pathlib import Path
 
 
+def _read(path: Path, missing: list[str]) -> dict | None:
+    """The JSON object at ``path``, or None (its name appended to ``missing``)."""
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        missing.append(str(path))
+        return None
+
+
+def planned_suites(cfg: dict) -> list[tuple[str, int]]:
+    """(suite, level) of each suite the run's final evaluation was to have: nominal, then
+    every level of ``eval.final_perturb`` (``axis:L[,L...]``)."""
+    out = [("nominal", 0)]
+    for spec in (cfg.get("eval") or {}).get("final_perturb", []):
+        axis, _, levels = spec.partition(":")
+        out += [(axis, int(v)) for v in levels.split(",") if v.strip()]
+    return out
+
+
 def records(run: Path, variant: str, env: dict) -> list[dict]:
-    """One record per suite of the run's evaluation report."""
+    """One record per suite of the run's evaluation report (or of its plan, when the
+    report is missing)."""
     run = Path(run)
-    ev = json.loads((run / "eval" / "report.json").read_text())
-    cfg = json.loads((run / "config.json").read_text())
-    stages = {}
-    if (run / "report.json").exists():
-        stages = json.loads((run / "report.json").read_text()).get("stages_s", {})
-    summary = json.loads((run / "summary.json").read_text())
-    loss = cfg["model"]["loss"]
+    missing: list[str] = []
+    cfg = _read(run / "config.json", missing) or {}
+    summary = _read(run / "summary.json", missing) or {}
+    run_report = _read(run / "report.json", missing) or {}
+    ev = _read(run / "eval" / "report.json", missing)
+    stages = run_report.get("stages_s", {})
+    loss = (cfg.get("model") or {}).get("loss", {})
+    if ev is None:
+        evaluated_by = None
+    elif run_report.get("suites"):
+        evaluated_by = "launch/pretrain.py (final evaluation)"
+    else:
+        evaluated_by = "launch/evaluate.py (after the budget stopped pretrain.py)"
     common = {
-        "config": cfg["name"],
+        "config": cfg.get("name"),
         "variant": variant,
-        "device": env.get("device") or ev.get("device"),
-        "steps": summary["step"],
-        "batch_size": cfg["batch_size"],
-        "image_size": cfg["model"]["image_size"],
-        "lambda_feat": loss["lambda_feat"],
-        "lambda_depth": loss["lambda_depth"],
+        "device": env.get("device") or (ev or {}).get("device"),
+        "steps": summary.get("step"),
+        "planned_steps": cfg.get("steps"),
+        "stopped": summary.get("stopped"),
+        "evaluated_by": evaluated_by,
+        "batch_size": cfg.get("batch_size"),
+        "image_size": (cfg.get("model") or {}).get("image_size"),
+        "data_backend": (cfg.get("data") or {}).get("backend"),
+        "lambda_feat": loss.get("lambda_feat"),
+        "lambda_depth": loss.get("lambda_depth"),
         "train_minutes": round(stages["training"] / 60, 2) if "training" in stages else None,
         "stage_minutes": {k: round(v / 60, 2) for k, v in stages.items()},
         "total_minutes": round(sum(stages.values()) / 60, 2) if stages else None,
-        "checkpoint": ev.get("checkpoint"),
-        "eval_seed": (ev.get("eval_config") or ev.get("args") or {}).get("seed"),
+        "checkpoint": (ev or {}).get("checkpoint"),
+        "eval_seed": ((ev or {}).get("eval_config") or (ev or {}).get("args") or {}).get("seed"),
+        **({"missing": missing} if missing else {}),
         **env,
     }
+    if ev is None:
+        return [
+            {
+                "suite": suite,
+                "level": level,
+                "success_rate": None,
+                "episodes": 0,
+                "per_task": {},
+                **common,
+            }
+            for suite, level in planned_suites(cfg)
+        ]
     out = []
     for name, s in ev["suites"].items():
         suite = "nominal" if name == "nominal" else s["axis"]
@@ -61,6 +109,16 @@ def records(run: Path, variant: str, env: dict) -> list[dict]:
     return out
 
 
+def line(r: dict) -> str:
+    """One printed line per record."""
+    rate = "none (no evaluation)" if r["success_rate"] is None else f"{r['success_rate']:.3f}"
+    stopped = f", stopped at step {r['steps']}: {r['stopped']}" if r["stopped"] else ""
+    return (
+        f"{r['variant']:18s} {r['suite']}:{r['level']}  success {rate} over {r['episodes']} "
+        f"episodes  (train {r['train_minutes']} min{stopped}, {r['device']})"
+    )
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", type=Path, help="the run's work directory")
@@ -72,10 +130,9 @@ def main(argv=None) -> int:
     recs = records(args.run, args.variant, envinfo.environment(("jax",)))
     envinfo.write_record(args.out, recs)
     for r in recs:
-        print(
-            f"{r['variant']:18s} {r['suite']}:{r['level']}  success {r['success_rate']:.3f} "
-            f"over {r['episodes']} episodes  (train {r['train_minutes']} min, {r['device']})"
-        )
+        print(line(r))
+    if recs and "missing" in recs[0]:
+        print("missing: " + ", ".join(recs[0]["missing"]))
     return 0
 
 

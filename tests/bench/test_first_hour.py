@@ -1,0 +1,84 @@
+"""bench/first_hour.py: records of a finished run, and of one the time budget cut before any
+evaluation (the device call must still bring back what happened)."""
+
+import json
+
+from bench import first_hour
+
+ENV = {"device": "test-cpu"}
+
+
+def _run_dir(tmp_path, *, stopped=None, with_eval=True, pretrain_suites=True):
+    run = tmp_path / "run"
+    (run / "eval").mkdir(parents=True)
+    cfg = {
+        "name": "first-hour-gpu",
+        "steps": 3000,
+        "batch_size": 64,
+        "model": {"image_size": 84, "loss": {"lambda_feat": 1.0, "lambda_depth": 0.5}},
+        "data": {"backend": "grain"},
+        "eval": {"final_perturb": ["camera:3"]},
+    }
+    (run / "config.json").write_text(json.dumps(cfg))
+    (run / "summary.json").write_text(json.dumps({"step": 1234, "stopped": stopped}))
+    suites = {
+        "nominal": {
+            "axis": "none",
+            "level": 0,
+            "success_rate": 0.8,
+            "episodes": 10,
+            "per_task": {"lift_can": 0.8},
+        },
+        "camera:3": {
+            "axis": "camera",
+            "level": 3,
+            "success_rate": 0.5,
+            "episodes": 10,
+            "per_task": {"lift_can": 0.5},
+        },
+    }
+    report = {
+        "stages_s": {"demonstrations": 60.0, "training": 120.0},
+        "suites": suites if pretrain_suites else None,
+    }
+    (run / "report.json").write_text(json.dumps(report))
+    if with_eval:
+        ev = {"suites": suites, "checkpoint": str(run / "policy_1234"), "args": {"seed": 1}}
+        (run / "eval" / "report.json").write_text(json.dumps(ev))
+    return run
+
+
+def test_records_of_a_finished_run(tmp_path):
+    recs = first_hour.records(_run_dir(tmp_path), "full", ENV)
+    assert [(r["suite"], r["level"], r["success_rate"]) for r in recs] == [
+        ("nominal", 0, 0.8),
+        ("camera", 3, 0.5),
+    ]
+    r = recs[0]
+    assert r["steps"] == 1234 and r["stopped"] is None and r["train_minutes"] == 2.0
+    assert r["evaluated_by"].startswith("launch/pretrain.py") and r["data_backend"] == "grain"
+    assert "missing" not in r
+
+
+def test_records_when_the_budget_stopped_training(tmp_path):
+    run = _run_dir(tmp_path, stopped="SIGTERM", pretrain_suites=False)
+    recs = first_hour.records(run, "full", ENV)
+    assert recs[0]["stopped"] == "SIGTERM" and recs[0]["success_rate"] == 0.8
+    assert recs[0]["evaluated_by"].startswith("launch/evaluate.py")
+
+
+def test_records_without_any_evaluation(tmp_path):
+    run = _run_dir(tmp_path, stopped="SIGTERM", with_eval=False, pretrain_suites=False)
+    out = tmp_path / "records.json"
+    assert first_hour.main([str(run), "--out", str(out), "--variant", "no-future-losses"]) == 0
+    recs = json.loads(out.read_text())
+    assert [(r["suite"], r["level"]) for r in recs] == [("nominal", 0), ("camera", 3)]
+    assert all(r["success_rate"] is None and r["episodes"] == 0 for r in recs)
+    assert recs[0]["missing"] == [str(run / "eval" / "report.json")]
+    assert recs[0]["steps"] == 1234 and recs[0]["variant"] == "no-future-losses"
+
+
+def test_records_of_a_run_that_wrote_nothing(tmp_path):
+    recs = first_hour.records(tmp_path / "nothing", "full", ENV)
+    assert [r["suite"] for r in recs] == ["nominal"] and recs[0]["success_rate"] is None
+    assert len(recs[0]["missing"]) == 4
