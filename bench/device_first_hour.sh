@@ -1,51 +1,71 @@
 #!/bin/bash
-# Issue 13's GPU recipe in one device call: `launch/pretrain.py --preset first-hour-gpu` from
-# scratch (scripted-expert demonstrations, training, the final MJX evaluation on the nominal
-# and camera:3 suites), then one JSON record per suite in $OUT/first_hour_<variant>.json
-# (suite, level, success_rate, episodes, device, config, train_minutes, ...; bench/first_hour.py).
+# Issue 19's GPU result in one device call, without TensorFlow: `launch/pretrain.py --preset
+# first-hour-gpu` from scratch (scripted-expert demonstrations written as episode records,
+# training through the grain backend, the final MJX evaluation on the nominal and camera:3
+# suites), then one JSON record per suite in $OUT/first_hour_<variant>.json (suite, level,
+# success_rate, episodes, device, config, train_minutes, stopped, ...; bench/first_hour.py).
 #   bash bench/device_first_hour.sh            # variant "full": the preset as it is
 #   bash bench/device_first_hour.sh ablation   # variant "no-future-losses": lambda_feat = lambda_depth = 0
 #
-# What the device image lacks and this script needs (it checks first and exits 3 naming them):
-#   mujoco, mujoco.mjx, warp, tyro   the carried chunks of bench/device_sim_env.sh (.whl1, .whl2)
-#   tensorflow, tensorflow_datasets  the RLDS pipeline that writes and reads the demonstrations;
-#                                    put a Python 3.12 site with both at $TF_SITE (/tmp/tf_site)
-#   tensorboardX                     optional: without it TensorBoard logging is turned off
-#   av (PyAV)                        optional: without it no rollouts.mp4 (the PNG still comes)
-# flax/optax/orbax/chex and friends are in the image (or come from .whlcore via
-# bench/device_env.sh when that folder is carried).
+# The device calls (the carried folders are git-ignored / in .git/info/exclude; sizes in
+# bench/NOTES.md, "First hour without TensorFlow"). MuJoCo + Warp (.whl1 55 MB, .whl2 35 MB)
+# and the Grain wheels (.whlgrain 18.3 MiB) do not fit one call's 64 MiB together, so a first
+# call of a few seconds parks .whl1 in /tmp (the machine stays warm 30 s: make the next call
+# at once; if it went back, repeat the first call):
+#   run(carry=[".whl1"], command="mkdir -p /tmp/whl1 && cp .whl1/* /tmp/whl1/", timeout_s=120)
+#   run(carry=[".whl2", ".whlgrain", ".whlcore"], command="bash bench/device_first_hour.sh full", timeout_s=600)
+#   run(carry=[".whl2", ".whlgrain", ".whlcore"], command="bash bench/device_first_hour.sh ablation", timeout_s=600)
+# The ablation call on the same warm machine reuses the unpacked sites, Warp's kernel cache
+# and the demonstrations in $WORKROOT/data (FRESH_DATA=1 writes its own).
 #
-# Knobs (environment): PRESET (first-hour-gpu), PYTHON (python3), BUDGET_S (seconds for
-# pretrain.py, SIGTERM after it: 450), EVAL_RESERVE_S (seconds kept for a separate evaluation
-# when training was cut short: 90; both together stay inside a 600 s call), WORKROOT
-# (/tmp/first_hour), FIRST_HOUR_ARGS (more
-# pretrain.py flags). A CPU smoke test at tiny scale (minutes on 2 cores):
-#   PYTHON=.venv/bin/python PRESET=demo BUDGET_S=1500 OUT=/tmp/fh WORKROOT=/tmp/fh/w \
-#   FIRST_HOUR_ARGS="--steps 4 --demos.episodes 1 --demos.num-envs 10 --eval.final-suite lift_can \
-#   --eval.final-episodes 1 --eval.final-video-envs 2" bash bench/device_first_hour.sh ablation
+# What the device image lacks and this script needs (it checks first and exits 3 naming them,
+# $OUT/preflight.json):
+#   mujoco, mujoco.mjx, warp, tyro   the carried chunks of bench/device_sim_env.sh (.whl1, .whl2)
+#   grain, array_record, simplejpeg  .whlgrain via bench/device_grain_env.sh (its pillow,
+#                                    psutil, fsspec and zipp wheels are skipped: the image has them)
+#   tensorboardX                     optional (.whlcore): without it TensorBoard logging is off
+#   av (PyAV)                        optional: without it no rollouts.mp4 (the PNG still comes)
+# TensorFlow and tensorflow_datasets are not needed (and not looked for).
+#
+# Knobs (environment): PRESET (first-hour-gpu), PYTHON (python3), BUDGET_S (seconds from this
+# script's start after which pretrain.py gets SIGTERM: 480; the trainer then saves a policy
+# directory), EVAL_RESERVE_S (seconds kept for evaluating that policy when training was cut
+# short: 90; together inside a 600 s call), WORKROOT (/tmp/first_hour), FRESH_DATA (1: new
+# demonstrations per variant), FIRST_HOUR_ARGS (more pretrain.py flags). Each stage line
+# carries the seconds since the script started ("== [ 123 s] ..."), pretrain.py's own lines
+# the seconds since it started ("[   45 s] ..."). CPU rehearsal at tiny scale with TensorFlow
+# hidden (bench/no_tensorflow; about 10 minutes on 2 cores; bench/NOTES.md, "First hour without
+# TensorFlow: rehearsal"):
+#   PYTHONPATH=$PWD/bench/no_tensorflow PYTHON=.venv/bin/python OUT=/tmp/fh WORKROOT=/tmp/fh/w \
+#   FIRST_HOUR_ARGS="--steps 4 --batch-size 8 --demos.episodes 1 --demos.num-envs 10 \
+#   --eval.final-suite lift_can --eval.final-episodes 1 --eval.num-envs 2 --eval.final-video-envs 2 \
+#   --log.every 1" BUDGET_S=1500 bash bench/device_first_hour.sh
 set -u
 OUT=${OUT:-/tmp/first_hour_out}
 mkdir -p "$OUT"
 VARIANT_ARG=${1:-full}
 PY=${PYTHON:-python3}
 PRESET=${PRESET:-first-hour-gpu}
+BUDGET_S=${BUDGET_S:-480}
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false TF_CPP_MIN_LOG_LEVEL=2
 export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}"
 START=$(date +%s)
+say() { echo "== [$(printf '%4d' $(( $(date +%s) - START ))) s] $*"; }
 case "$VARIANT_ARG" in
   full) VARIANT=full; LOSS_ARGS="" ;;
   ablation) VARIANT=no-future-losses; LOSS_ARGS="--model.loss.lambda-feat 0 --model.loss.lambda-depth 0" ;;
   *) echo "usage: bash bench/device_first_hour.sh [full|ablation]" >&2; exit 2 ;;
 esac
 
+say "environment"
 if ! $PY -c "import mujoco, warp" 2>/dev/null; then source bench/device_sim_env.sh || exit 3; fi
 [ -d .whlcore ] && source bench/device_env.sh
-TF_SITE=${TF_SITE:-/tmp/tf_site}
-[ -d "$TF_SITE" ] && export PYTHONPATH="$PYTHONPATH:$TF_SITE"
-$PY - "$OUT/preflight.json" <<'PY' || exit 3
-import importlib, json, sys
+[ -d .whlgrain ] && source bench/device_grain_env.sh
+GAM_NO_TF_LOG= $PY - "$OUT/preflight.json" <<'PY' || exit 3  # its own probe of tensorflow is not the run's
+import importlib, importlib.util, json, sys
 need = ["jax", "flax", "optax", "orbax.checkpoint", "tyro", "mujoco", "mujoco.mjx", "warp",
-        "tensorflow", "tensorflow_datasets", "PIL", "tqdm"]
+        "grain", "array_record.python.array_record_module", "simplejpeg", "msgpack", "PIL",
+        "tqdm"]
 optional = ["tensorboardX", "av"]
 found, missing = {}, []
 for name in need + optional:
@@ -56,6 +76,8 @@ for name in need + optional:
         found[name] = None
         if name in need:
             missing.append(f"{name} ({type(e).__name__}: {e})")
+# Not needed; recorded so that a log shows the run did without it.
+found["tensorflow (not needed)"] = importlib.util.find_spec("tensorflow") is not None
 json.dump({"found": found, "missing": missing}, open(sys.argv[1], "w"), indent=1)
 print("preflight:", {k: v for k, v in found.items()})
 if missing:
@@ -68,18 +90,21 @@ command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,memory.total,dri
 
 WORK=${WORKROOT:-/tmp/first_hour}/$VARIANT
 DATA=${WORKROOT:-/tmp/first_hour}/data   # shared by both variants on a warm machine
-echo "== $PRESET ($VARIANT): pretrain.py with a ${BUDGET_S:-450} s budget"
+[ "${FRESH_DATA:-0}" = 1 ] && DATA=${WORKROOT:-/tmp/first_hour}/data_$VARIANT
+PRETRAIN_S=$(( BUDGET_S - ($(date +%s) - START) ))
+say "$PRESET ($VARIANT): pretrain.py with $PRETRAIN_S s left of the ${BUDGET_S} s budget"
 # shellcheck disable=SC2086  # the flag lists split on purpose
-timeout -s TERM -k 60 "${BUDGET_S:-450}" $PY launch/pretrain.py --preset "$PRESET" \
+timeout -s TERM -k 30 "$PRETRAIN_S" $PY launch/pretrain.py --preset "$PRESET" \
   --workdir "$WORK" --data.data-dir "$DATA" $LOSS_ARGS $LOG_ARGS \
   ${FIRST_HOUR_ARGS:-} 2>&1 | grep --line-buffered -v "^W[0-9]\{4\}\|^I[0-9]\{4\}" | tee "$OUT/pretrain_$VARIANT.log"
+say "pretrain.py exited ${PIPESTATUS[0]} (124: stopped by the budget)"
 if [ ! -f "$WORK/eval/report.json" ]; then
   # Training was cut short (SIGTERM: the trainer saved a policy directory) or failed: evaluate
   # the newest policy directory with what time is left, the same settings as the final one.
   POLICY=$(ls -d "$WORK"/policy_* 2>/dev/null | awk -F_ '{print $NF, $0}' | sort -n | tail -1 | cut -d' ' -f2-)
-  LEFT=$(( ${BUDGET_S:-450} + ${EVAL_RESERVE_S:-90} - ($(date +%s) - START) ))
+  LEFT=$(( BUDGET_S + ${EVAL_RESERVE_S:-90} - ($(date +%s) - START) ))
   if [ -n "$POLICY" ] && [ "$LEFT" -gt 30 ]; then
-    echo "== no final evaluation: evaluating $POLICY ($LEFT s left)"
+    say "no final evaluation: evaluating $POLICY ($LEFT s left)"
     EV=$($PY -c "import dataclasses as d, json, sys
 from gam_jax.train.evaluation import final_sim_config
 from gam_jax.train.trainer import load_run_config
@@ -89,10 +114,15 @@ print(' '.join(['--suite', e.suite, '--episodes', str(e.episodes), '--seed', str
     # shellcheck disable=SC2086
     timeout -s TERM "$LEFT" $PY launch/evaluate.py "$POLICY" $EV --out "$WORK/eval" 2>&1 \
       | tee "$OUT/evaluate_$VARIANT.log"
+    say "evaluate.py exited ${PIPESTATUS[0]}"
+  else
+    say "no final evaluation and no time or policy for one (policy: ${POLICY:-none}, $LEFT s left)"
   fi
 fi
 cp "$WORK/report.json" "$OUT/run_report_$VARIANT.json" 2>/dev/null
 cp "$WORK/eval/rollouts.png" "$OUT/rollouts_$VARIANT.png" 2>/dev/null
 cp "$WORK/plots/loss.png" "$OUT/loss_$VARIANT.png" 2>/dev/null
+say "records"
+# Writes records also without an evaluation (success_rate null, "missing" says why).
 $PY -m bench.first_hour "$WORK" --variant "$VARIANT" --out "$OUT/first_hour_$VARIANT.json" || exit 4
-echo "== done in $(( $(date +%s) - START )) s"
+say "done"
