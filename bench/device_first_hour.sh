@@ -34,12 +34,13 @@
 # demonstrations per variant), FIRST_HOUR_ARGS (more pretrain.py flags). Each stage line
 # carries the seconds since the script started ("== [ 123 s] ..."), pretrain.py's own lines
 # the seconds since it started ("[   45 s] ..."). CPU rehearsal at tiny scale with TensorFlow
-# hidden (bench/no_tensorflow; about 10 minutes on 2 cores; bench/NOTES.md, "First hour without
-# TensorFlow: rehearsal"):
-#   PYTHONPATH=$PWD/bench/no_tensorflow PYTHON=.venv/bin/python OUT=/tmp/fh WORKROOT=/tmp/fh/w \
-#   FIRST_HOUR_ARGS="--steps 4 --batch-size 8 --demos.episodes 1 --demos.num-envs 10 \
-#   --eval.final-suite lift_can --eval.final-episodes 1 --eval.num-envs 2 --eval.final-video-envs 2 \
-#   --log.every 1" BUDGET_S=1500 bash bench/device_first_hour.sh
+# hidden from every process (bench/no_tensorflow; 445 s on 2 loaded cores; bench/NOTES.md,
+# "First hour without TensorFlow: rehearsal"); BUDGET_S=220 EVAL_RESERVE_S=300 and --steps 40
+# rehearse the SIGTERM path (the budget stops training, the script evaluates the saved policy):
+#   PYTHONPATH=$PWD/bench/no_tensorflow GAM_NO_TF_LOG=/tmp/fh/no_tf.log PYTHON=.venv/bin/python \
+#   OUT=/tmp/fh/out WORKROOT=/tmp/fh/w BUDGET_S=1500 FIRST_HOUR_ARGS="--steps 4 --batch-size 8 \
+#   --demos.episodes 1 --demos.num-envs 10 --eval.final-suite lift_can --eval.final-episodes 1 \
+#   --eval.num-envs 2 --eval.final-video-envs 2 --log.every 1" bash bench/device_first_hour.sh
 set -u
 OUT=${OUT:-/tmp/first_hour_out}
 mkdir -p "$OUT"
