@@ -429,15 +429,20 @@ def _first_hour_gpu() -> TrainConfig:
     # The grain backend: the GPU device image has no TensorFlow, so the demonstrations are
     # written as episode records (make_demos --no-rlds --arrayrecord) and read by Grain.
     # Its shuffle is global over the index of every sample (shuffle_buffer, episode_buffer
-    # and interleave are tf.data's and unused here); parallel -1 = Grain's reader threads.
+    # and interleave are tf.data's and unused here). Worker processes, not threads: a sample
+    # (6 frames, 4 depth maps at 84 px) costs ~9 CPU ms of numpy decoding and augmentation
+    # on this project's CPU (bench/NOTES.md), 3000 steps of 64 in ~3 minutes need ~1070
+    # samples/s, more than one interpreter's threads give under the GIL; 8 workers of 2
+    # reader threads each leave half of the device's 16 cores to JAX and the simulator.
     data = dataclasses.replace(
         demo.data,
         data_dir="runs/first_hour_records",
         backend="grain",
+        grain_workers=8,
         shuffle_buffer=5000,
         episode_buffer=32,
         interleave=16,
-        parallel=-1,
+        parallel=2,
         deterministic=False,
         resume="reseed",
     )
