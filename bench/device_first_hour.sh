@@ -34,7 +34,7 @@
 # demonstrations per variant), FIRST_HOUR_ARGS (more pretrain.py flags). Each stage line
 # carries the seconds since the script started ("== [ 123 s] ..."), pretrain.py's own lines
 # the seconds since it started ("[   45 s] ..."). CPU rehearsal at tiny scale with TensorFlow
-# hidden from every process (bench/no_tensorflow; 445 s on 2 loaded cores; bench/NOTES.md,
+# hidden from every process (bench/no_tensorflow; 359 s on 2 loaded cores; bench/NOTES.md,
 # "First hour without TensorFlow: rehearsal"); BUDGET_S=220 EVAL_RESERVE_S=300 and --steps 40
 # rehearse the SIGTERM path (the budget stops training, the script evaluates the saved policy):
 #   PYTHONPATH=$PWD/bench/no_tensorflow GAM_NO_TF_LOG=/tmp/fh/no_tf.log PYTHON=.venv/bin/python \
