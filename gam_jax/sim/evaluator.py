@@ -23,7 +23,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from gam_jax.sim import perturb, policies, tasks
+from gam_jax.sim import perturb, policies, stats, tasks
 
 
 @dataclasses.dataclass(frozen=True)
@@ -226,8 +226,16 @@ def _rate(mask: np.ndarray, success: np.ndarray) -> float:
     return float(success[mask].mean()) if mask.any() else float("nan")
 
 
+def _ci(mask: np.ndarray, success: np.ndarray) -> list[float]:
+    """95 % Wilson score interval of the rate over ``mask`` (see :mod:`gam_jax.sim.stats`)."""
+    return list(stats.wilson_interval(int(success[mask].sum()), int(mask.sum())))
+
+
 def summarize(results: dict[str, Any]) -> dict[str, Any]:
-    """Success rates per task, per perturbation axis and level, per both, mean lengths."""
+    """Success rates per task, per perturbation axis and level, per both, mean lengths.
+
+    Rates come with 95 % Wilson score intervals: ``success_ci95``, ``per_task[t]["ci95"]``
+    and ``per_perturbation_ci95[axis][level]`` (``[low, high]``)."""
     task, axis, level = results["task"], results["axis"], results["level"]
     succ, length, failed = results["success"], results["length"], results["failed"]
     axis_name = lambda a: "none" if a == perturb.NONE else perturb.AXES[a]  # noqa: E731
@@ -236,15 +244,18 @@ def summarize(results: dict[str, Any]) -> dict[str, Any]:
         m = task == t
         per_task[tasks.TASK_NAMES[t]] = {
             "success": _rate(m, succ),
+            "ci95": _ci(m, succ),
             "episodes": int(m.sum()),
             "mean_length": float(length[m].mean()),
             "unstable": int(failed[m].sum()),
         }
     per_pert: dict[str, dict[str, float]] = {}
+    per_pert_ci: dict[str, dict[str, list[float]]] = {}
     per_both: dict[str, dict[str, dict[str, float]]] = {}
     for a, lv in sorted({(int(a), int(b)) for a, b in zip(axis, level, strict=True)}):
         m = (axis == a) & (level == lv)
         per_pert.setdefault(axis_name(a), {})[str(lv)] = _rate(m, succ)
+        per_pert_ci.setdefault(axis_name(a), {})[str(lv)] = _ci(m, succ)
         for t in np.unique(task[m]):
             mt = m & (task == t)
             per_both.setdefault(tasks.TASK_NAMES[t], {}).setdefault(axis_name(a), {})[str(lv)] = (
@@ -253,11 +264,13 @@ def summarize(results: dict[str, Any]) -> dict[str, Any]:
     return {
         "episodes": int(len(task)),
         "success": _rate(np.ones_like(succ), succ),
+        "success_ci95": _ci(np.ones_like(succ), succ),
         "mean_length": float(length.mean()),
         "mean_length_success": float(length[succ].mean()) if succ.any() else float("nan"),
         "unstable": int(failed.sum()),
         "per_task": per_task,
         "per_perturbation": per_pert,
+        "per_perturbation_ci95": per_pert_ci,
         "per_task_perturbation": per_both,
     }
 

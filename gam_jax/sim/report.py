@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from gam_jax.sim import evaluator, perturb, tasks
+from gam_jax.sim import evaluator, perturb, stats, tasks
 
 NOMINAL = "nominal"
 
@@ -42,8 +42,10 @@ def suite_rates(results: dict[str, Any]) -> dict[str, dict[str, Any]]:
         ``level``, ``success``; all (N,)).
 
     Returns:
-      ``{suite: {"axis", "level", "success_rate", "episodes", "per_task": {task: rate}}}``
-      in the plan's order (nominal first).
+      ``{suite: {"axis", "level", "success_rate", "successes", "episodes", "ci95": [low,
+      high], "per_task": {task: rate}, "per_task_ci95": {task: [low, high]}}}`` in the
+      plan's order (nominal first); intervals are 95 % Wilson score intervals
+      (:func:`gam_jax.sim.stats.wilson_interval`).
     """
     task, axis, level = (np.asarray(results[k]) for k in ("task", "axis", "level"))
     success = np.asarray(results["success"], bool)
@@ -51,16 +53,23 @@ def suite_rates(results: dict[str, Any]) -> dict[str, dict[str, Any]]:
     seen = dict.fromkeys(zip(axis.tolist(), level.tolist(), strict=True))  # plan order
     for a, lv in seen:
         m = (axis == a) & (level == lv)
-        per_task = {
-            tasks.TASK_NAMES[t]: float(success[m & (task == t)].mean())
-            for t in dict.fromkeys(task[m].tolist())
-        }
+        per_task, per_task_ci = {}, {}
+        for t in dict.fromkeys(task[m].tolist()):
+            mt = m & (task == t)
+            per_task[tasks.TASK_NAMES[t]] = float(success[mt].mean())
+            per_task_ci[tasks.TASK_NAMES[t]] = list(
+                stats.wilson_interval(int(success[mt].sum()), int(mt.sum()))
+            )
+        k, n = int(success[m].sum()), int(m.sum())
         out[suite_name(a, lv)] = {
             "axis": "none" if a == perturb.NONE else perturb.AXES[a],
             "level": int(lv),
             "success_rate": float(success[m].mean()),
-            "episodes": int(m.sum()),
+            "successes": k,
+            "episodes": n,
+            "ci95": list(stats.wilson_interval(k, n)),
             "per_task": per_task,
+            "per_task_ci95": per_task_ci,
         }
     return out
 
@@ -90,6 +99,39 @@ def success_table(suites: dict[str, dict[str, Any]]) -> str:
     lines.append(row("-" * width, ["-" * w for w in cols]))
     lines.append(row("all tasks", [pct(suites[n]["success_rate"]) for n in names]))
     lines.append(row("episodes", [str(suites[n]["episodes"]) for n in names]))
+    return "\n".join(lines)
+
+
+def ci_table(suites: dict[str, dict[str, Any]]) -> str:
+    """The 95 % Wilson intervals of :func:`success_table`'s cells, laid out the same way
+    (``low-high`` in percent; ``-`` where a suite did not run a task).
+
+    A table of its own rather than wider cells, so the success table's columns stay one
+    number each for the scripts and tests that read them."""
+    names = list(suites)
+    task_names = list(dict.fromkeys(t for s in suites.values() for t in s["per_task"]))
+    width = max([len("task"), len("all tasks"), *map(len, task_names)])
+    cols = [max(len(n), 7) for n in names]
+
+    def row(label: str, cells: list[str]) -> str:
+        return "  ".join(
+            [label.ljust(width), *(c.rjust(w) for c, w in zip(cells, cols, strict=True))]
+        )
+
+    def cell(ci) -> str:
+        if ci is None or ci[0] is None or math.isnan(ci[0]):
+            return "-"
+        return f"{100 * ci[0]:.0f}-{100 * ci[1]:.0f}"
+
+    lines = [
+        "95% confidence intervals (Wilson score), percent:",
+        row("task", names),
+        row("-" * width, ["-" * w for w in cols]),
+    ]
+    for t in task_names:
+        lines.append(row(t, [cell(suites[n].get("per_task_ci95", {}).get(t)) for n in names]))
+    lines.append(row("-" * width, ["-" * w for w in cols]))
+    lines.append(row("all tasks", [cell(suites[n].get("ci95")) for n in names]))
     return "\n".join(lines)
 
 
@@ -160,10 +202,14 @@ def evaluate(
 
 
 def summary_lines(report: dict[str, Any]) -> list[str]:
-    """The console summary of a report: overall success, the table, the mean lengths."""
+    """The console summary of a report: overall success (with its 95 % interval), the
+    success table, its intervals, and the rates (:func:`rate_line`) when measured."""
+    ci = report.get("success_ci95")
+    ci_text = f" (95% CI {ci[0]:.3f}-{ci[1]:.3f})" if ci and ci[0] is not None else ""
     lines = [
-        f"success {report['success']:.3f} over {report['episodes']} episodes "
+        f"success {report['success']:.3f}{ci_text} over {report['episodes']} episodes "
         f"(mean length {report['mean_length']:.1f} steps, {report['unstable']} unstable)",
         success_table(report["suites"]),
+        ci_table(report["suites"]),
     ]
     return lines

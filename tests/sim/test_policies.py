@@ -123,6 +123,7 @@ def test_summary_numbers():
     t0, t1 = tasks.TASK_NAMES[0], tasks.TASK_NAMES[1]
     assert s["per_task"][t0] == {
         "success": pytest.approx(1 / 3),
+        "ci95": pytest.approx([0.0615, 0.7923], abs=1e-4),  # Wilson, 1 of 3
         "episodes": 3,
         "mean_length": pytest.approx(530 / 3),
         "unstable": 1,
