@@ -1,0 +1,70 @@
+"""Evaluation protocol presets and the policy's view (flip, centre crop) without simulating."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gam_jax.data import augment_np
+from gam_jax.sim import evaluator, protocol
+
+
+def test_libero_preset_carries_the_reference_numbers():
+    # The reference's openvla_50: 50 trials, seed 7, 10 wait steps; our training pipeline's
+    # evaluation crop (area 0.9); no flip (our frames are upright).
+    p = protocol.get("libero")
+    assert (p.episodes, p.seed, p.wait_steps, p.crop_area, p.flip) == (50, 7, 10, 0.9, "none")
+    cfg = evaluator.EvalConfig.from_protocol("libero", suite="lift_can", episodes=None)
+    assert (cfg.episodes, cfg.seed, cfg.wait_steps, cfg.crop_area) == (50, 7, 10, 0.9)
+    assert cfg.protocol == "libero" and len(evaluator.Plan.of(cfg)) == 50
+    # Options given override the preset; the default preset is the old behaviour.
+    cfg = evaluator.EvalConfig.from_protocol("libero", episodes=3, wait_steps=0, flip="rotate180")
+    assert (cfg.episodes, cfg.wait_steps, cfg.flip, cfg.seed) == (3, 0, "rotate180", 7)
+    d = evaluator.EvalConfig.from_protocol("default")
+    assert d == evaluator.EvalConfig()
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"wait_steps": -1}, "EvalConfig: wait_steps must be >= 0, got -1"),
+        ({"crop_area": 0.1}, r"EvalConfig: crop_area must be in \[0.25, 1\], got 0.1"),
+        ({"flip": "upside"}, "EvalConfig: flip must be one of .*got 'upside'"),
+        ({"window": -2}, "EvalConfig.window must be >= 0"),
+        ({"max_steps": 0}, "EvalConfig.max_steps must be >= 1 or None, got 0"),
+    ],
+)
+def test_bad_settings_name_the_field(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        evaluator.EvalConfig(**kwargs)
+
+
+def test_unknown_protocol_lists_the_valid_ones():
+    with pytest.raises(ValueError, match=r"unknown evaluation protocol 'openvla'; valid: \['default', 'libero'\]"):
+        evaluator.EvalConfig.from_protocol("openvla")
+
+
+def test_centre_crop_matches_the_training_pipelines_evaluation_crop():
+    """policy_images (on device) gives the frames the numpy data pipeline gives in
+    evaluation mode: same window (224 -> 213 px, offset 5), same bicubic taps."""
+    assert protocol.crop_window(224, 0.9) == (5, 213)  # round(224 * 0.948683 = 212.505)
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 256, (2, 2, 32, 32, 3), dtype=np.uint8)
+    got = np.asarray(protocol.policy_images(jnp.asarray(img), crop_area=0.9))
+    top, left, ch, cw = (int(v) for v in augment_np.crop_box(32, 32, np.sqrt(0.9), 0, 0, True))
+    assert (top, ch) == protocol.crop_window(32, 0.9) == (1, 30)
+    for n in range(2):
+        for v in range(2):
+            x = augment_np.resize_bicubic(img[n, v, top : top + ch, left : left + cw], 32)
+            want = (np.clip(x, 0.0, 255.0) + np.float32(0.5)).astype(np.uint8)
+            diff = np.abs(got[n, v].astype(int) - want)
+            assert diff.max() <= 1 and (diff == 0).mean() > 0.99, (n, v, diff.max())
+    assert got.dtype == np.uint8 and got.shape == img.shape
+
+
+def test_flips_and_identity():
+    img = np.arange(2 * 4 * 4 * 3, dtype=np.uint8).reshape(2, 4, 4, 3)
+    f = lambda flip: np.asarray(protocol.policy_images(jnp.asarray(img), 1.0, flip))  # noqa: E731
+    np.testing.assert_array_equal(f("none"), img)
+    np.testing.assert_array_equal(f("vertical"), img[:, ::-1])
+    np.testing.assert_array_equal(f("horizontal"), img[:, :, ::-1])
+    np.testing.assert_array_equal(f("rotate180"), np.rot90(img, 2, axes=(1, 2)))
