@@ -11,7 +11,10 @@ or a reference GAM training checkpoint (``.pt``), both read by
 :func:`gam_jax.policy.load_policy`. Writes ``report.json``
 (success per task, per perturbation axis and level, per both, mean episode length),
 ``rollouts.mp4`` (a grid of the first ``video_envs`` episodes, green frame = success) and
-``rollouts.png`` (its last frame) into ``--out``. Deterministic given ``--seed``. At most
+``rollouts.png`` (its last frame) into ``--out``; success rates come with 95 % Wilson
+intervals, and the report and console give episodes/hour and env-steps/s with the policy in
+the loop (split into physics, rendering and policy time). ``--protocol libero`` applies the
+reference's LIBERO protocol where it carries over (:mod:`gam_jax.sim.protocol`). Deterministic given ``--seed``. At most
 ``--num-envs`` worlds run together, never more than there are episodes. Prints the success
 table (one row per task, one column per suite: ``nominal``, ``camera:3``, ...; see
 :mod:`gam_jax.sim.report`, which ``launch/pretrain.py``'s final evaluation shares).
@@ -37,16 +40,25 @@ class Args:
     """``expert``, ``random``, a policy directory or a reference ``.pt``."""
     suite: str = "all"
     """Suite name (``all``) or comma-separated task names."""
-    episodes: int = 10
-    """Episodes per task and perturbation level."""
+    protocol: str = "default"
+    """Evaluation preset (``default``, ``libero``: 50 trials, seed 7, 10 wait steps, centre
+    crop 0.9; see docs/sim.md); the options below override its values when given."""
+    episodes: int | None = None
+    """Episodes per task and perturbation level (default: the protocol's; 10)."""
+    wait_steps: int | None = None
+    """No-op control steps before the policy acts, outside the step limit (protocol's)."""
+    crop_area: float | None = None
+    """Centre crop of both views as an area fraction, re-sized back (protocol's; 1 = none)."""
+    flip: str | None = None
+    """``none``, ``vertical``, ``horizontal`` or ``rotate180`` of the policy's images."""
     perturb: tuple[str, ...] = ()
     """Perturbations, e.g. ``camera:1,3,5 lighting noise:5`` (levels 1-5 if none given)."""
     num_envs: int = 64
     """Most worlds simulated together (fewer when the episodes need fewer)."""
     chunk: int | None = None
     """Control steps executed open loop per policy call (default: the policy's C; 8)."""
-    seed: int = 0
-    """Base seed: episode i draws its randomness from (seed, i)."""
+    seed: int | None = None
+    """Base seed: episode i draws its randomness from (seed, i) (protocol's; 0)."""
     image_size: int | None = None
     """Camera resolution given to the policy (default: the policy's; 224)."""
     robot: str = "robosuite"
@@ -69,7 +81,7 @@ class Args:
     """Show Warp's messages (one line per kernel module loaded)."""
 
 
-def make_policy(args: Args, control, num_envs: int):
+def make_policy(args: Args, control, num_envs: int, seed: int = 0):
     """(policy adapter, image size, chunk): ``--image-size`` / ``--chunk`` when given (checked
     against a GAM policy's), else the policy's own (224 px and 8 for expert / random)."""
     from gam_jax.sim import policies
@@ -79,7 +91,7 @@ def make_policy(args: Args, control, num_envs: int):
     if args.checkpoint == "expert":
         return policies.ExpertPolicy(), size, chunk
     if args.checkpoint == "random":
-        return policies.RandomPolicy(chunk=chunk, seed=args.seed), size, chunk
+        return policies.RandomPolicy(chunk=chunk, seed=seed), size, chunk
     path = Path(args.checkpoint)
     if not path.exists():
         raise FileNotFoundError(
@@ -116,12 +128,16 @@ def main(args: Args) -> int:
     from gam_jax.utils.cli import user_errors
 
     with user_errors():  # bad values and paths of the command line: one line, exit 2
-        cfg = evaluator.EvalConfig(
+        cfg = evaluator.EvalConfig.from_protocol(
+            args.protocol,
             suite=args.suite,
             episodes=args.episodes,
             perturb=tuple(args.perturb),
             chunk=DEFAULT_CHUNK if args.chunk is None else args.chunk,
             seed=args.seed,
+            wait_steps=args.wait_steps,
+            crop_area=args.crop_area,
+            flip=args.flip,
         )
         num_envs = evaluator.batch_size(cfg, args.num_envs)
         scene = SceneConfig(robot=args.robot)
@@ -131,7 +147,7 @@ def main(args: Args) -> int:
         else:
             assets.menagerie_panda()
         control = ControlConfig()
-        policy, image_size, chunk = make_policy(args, control, num_envs)
+        policy, image_size, chunk = make_policy(args, control, num_envs, seed=cfg.seed)
         video_envs = min(max(args.video_envs, 0), num_envs)
         cfg = dataclasses.replace(cfg, chunk=chunk, video_envs=video_envs)
         from gam_jax.sim.env import BatchedEnv, EnvConfig  # MJX-Warp: a slow import, last
@@ -153,7 +169,7 @@ def main(args: Args) -> int:
     }
     rep = report.evaluate(env, policy, cfg, args.out, extra=extra)
     print("\n".join(report.summary_lines(rep)))
-    print(f"report: {rep['files']['report']}")
+    print(f"report: {rep['files']['report']}")  # rates: rep["rates"] (printed above)
     return 0
 
 

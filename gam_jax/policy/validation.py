@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+import jax
 import numpy as np
 
 
@@ -34,7 +35,8 @@ def validate_observation(
     proprio_dim: int,
     max_abs_proprio: float = 1e3,
 ) -> dict[str, np.ndarray]:
-    """Checks ``obs`` and returns it as numpy arrays (view_mask filled in if absent).
+    """Checks ``obs`` and returns it as numpy arrays (view_mask filled in if absent;
+    ``images`` stays a ``jax.Array`` when given as one).
 
     Raises:
       ObservationError naming the key, and for value problems the environment
@@ -51,7 +53,12 @@ def validate_observation(
             f"observation has unknown keys {unknown}; expected images, proprio, view_mask"
         )
 
-    images = np.asarray(obs["images"])
+    images = obs["images"]
+    if not isinstance(images, jax.Array):
+        images = np.asarray(images)
+    # A device array stays on the device: its shape and dtype are all there is to check
+    # (any uint8 value is a valid pixel), and pulling it to the host and back would cost a
+    # round trip of every frame per policy call (gam_jax.sim.evaluator passes device arrays).
     want = (num_envs, views, image_size, image_size, 3)
     if images.shape != want:
         raise ObservationError(f"observation['images'] has shape {images.shape}, expected {want}")

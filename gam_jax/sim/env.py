@@ -136,6 +136,7 @@ class BatchedEnv:
         self.run_expert = jax.jit(
             self._run_expert, static_argnames=("steps", "record", "record_video")
         )
+        self.settle = jax.jit(self._settle, static_argnames=("steps",))
         self.observe = jax.jit(self._observe)
         self.privileged = jax.jit(self._privileged)
 
@@ -270,6 +271,16 @@ class BatchedEnv:
             length=length,
         )
 
+    def _settle(self, s: EnvState, steps: int) -> EnvState:
+        """``steps`` no-op control steps (zero motion, gripper open: the reference LIBERO
+        evaluator's wait for objects to settle) that are not part of the episode: the step
+        counter, success and length start again from zero afterwards. A world that went
+        unstable while waiting stays failed and done (length 0)."""
+        noop = jnp.zeros((self.num_envs, 7), jnp.float32).at[:, 6].set(-1.0)
+        s1, _ = jax.lax.scan(lambda s, _: (self._step(s, noop), None), s, None, length=steps)
+        zeros = jnp.zeros_like(s.t)
+        return s1._replace(t=zeros, success=jnp.zeros_like(s.success), done=s1.failed, length=zeros)
+
     def _run_chunk(self, s: EnvState, actions: jnp.ndarray, record_video: bool = False):
         """Executes an action chunk (N, C, 7) open loop.
 
@@ -335,7 +346,15 @@ class BatchedEnv:
             raise RuntimeError("this BatchedEnv was built with render=False")
         out = self.renderer.render(self.mx, s.data, s.vis)
         keys = jax.vmap(jax.random.fold_in)(s.key, s.t)
-        out["images"] = jax.vmap(perturb.add_noise)(keys, out["images"], s.vis.noise_std)
+        clean = out["images"]
+        # add_noise leaves a world with std 0 untouched, but under vmap it still draws a
+        # normal per pixel for it; a batch-level cond draws nothing when no world is noisy
+        # (nominal batches, every axis but noise, noise at level 0).
+        out["images"] = jax.lax.cond(
+            jnp.any(s.vis.noise_std > 0),
+            lambda: jax.vmap(perturb.add_noise)(keys, clean, s.vis.noise_std),
+            lambda: clean,
+        )
         out["proprio"] = jax.vmap(state.proprio)(self._privileged(s))
         return out
 

@@ -17,6 +17,7 @@ import datetime
 import json
 import os
 import platform
+import time
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,7 @@ import jax
 import numpy as np
 
 from gam_jax.sim import perturb, policies, stats, tasks
+from gam_jax.sim import protocol as protocol_lib
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +39,15 @@ class EvalConfig:
     chunk: control steps executed open loop per policy call (<= the policy's C).
     seed: base seed of every episode's randomness.
     video_envs: how many worlds of the first batch to record for the video grid.
+    wait_steps, crop_area, flip: see :class:`gam_jax.sim.protocol.Protocol`.
+    window: for a policy with a pure JAX step (``jax_act``, e.g.
+      :class:`~gam_jax.sim.policies.JaxFunctionPolicy`), run this many chunks (observe,
+      policy, control steps) as one compiled ``lax.scan`` per host call; 0 = one host
+      call per chunk. The filmed first batch always takes the per-chunk path.
+    max_steps: if set, caps every task's step limit (it can only shorten episodes: the
+      environment still ends each at its task's own limit); an episode cut short counts
+      as a failure of its length so far (the reference's ``--max-steps``; quick checks).
+    protocol: the name of the preset these settings came from (recorded in reports).
     """
 
     suite: str = "all"
@@ -45,14 +56,32 @@ class EvalConfig:
     chunk: int = 8
     seed: int = 0
     video_envs: int = 0
+    wait_steps: int = 0
+    crop_area: float = 1.0
+    flip: str = "none"
+    protocol: str = "default"
+    window: int = 0
+    max_steps: int | None = None
 
     def __post_init__(self):
-        if self.episodes < 1:
-            raise ValueError(f"EvalConfig.episodes must be >= 1, got {self.episodes}")
+        protocol_lib.check("EvalConfig", self.episodes, self.wait_steps, self.crop_area, self.flip)
         if self.chunk < 1:
             raise ValueError(f"EvalConfig.chunk must be >= 1, got {self.chunk}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"EvalConfig.max_steps must be >= 1 or None, got {self.max_steps}")
+        if self.window < 0:
+            raise ValueError(f"EvalConfig.window must be >= 0 (0 = off), got {self.window}")
         tasks.resolve_suite(self.suite)
         parse_perturbations(self.perturb)
+
+    @classmethod
+    def from_protocol(cls, name: str, **overrides) -> EvalConfig:
+        """The preset ``name`` (:data:`gam_jax.sim.protocol.PROTOCOLS`) with the given
+        fields overriding it; overrides that are None keep the preset's value."""
+        p = protocol_lib.get(name)
+        base = {f.name: getattr(p, f.name) for f in dataclasses.fields(p) if f.name != "name"}
+        base.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(protocol=name, **base)
 
 
 def parse_perturbations(specs) -> list[tuple[int, int]]:
@@ -124,6 +153,56 @@ def _instructions(task, axis, level) -> list[str]:
     ]
 
 
+class _Clock:
+    """Wall-clock seconds per phase. Every phase blocks on its device results before the
+    clock is read (JAX dispatches asynchronously: without the block, time would land in
+    whichever phase first touches the result)."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+
+    def run(self, phase: str, fn, *args, **kwargs):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn(*args, **kwargs))
+        self.seconds[phase] = self.seconds.get(phase, 0.0) + time.perf_counter() - t0
+        return out
+
+
+def _policy_view(env, cfg: EvalConfig):
+    """Jitted observe + the protocol's flip and crop: the policy's observation on device."""
+
+    def view(s):
+        obs = env._observe(s)
+        obs["images"] = protocol_lib.policy_images(obs["images"], cfg.crop_area, cfg.flip)
+        return obs
+
+    return jax.jit(view)
+
+
+def _window_fn(env, policy, cfg: EvalConfig):
+    """One compiled call for ``cfg.window`` chunks: observe, policy, ``cfg.chunk`` control
+    steps, repeated in a ``lax.scan`` with no host in between. Returns the state and (N,)
+    flags of worlds that got a non-finite action while active (the per-chunk path raises
+    at once; here the host raises after the window, naming them)."""
+    jnp = jax.numpy
+
+    def body(carry, _):
+        s, bad = carry
+        obs = env._observe(s)
+        obs["images"] = protocol_lib.policy_images(obs["images"], cfg.crop_area, cfg.flip)
+        a = jnp.asarray(policy.jax_act(obs), jnp.float32)[:, : cfg.chunk]
+        bad = bad | (~jnp.all(jnp.isfinite(a), axis=(1, 2)) & ~s.done)
+        s, _ = env._run_chunk(s, a)
+        return (s, bad), None
+
+    def window(s):
+        bad = jnp.zeros(s.done.shape, bool)
+        (s, bad), _ = jax.lax.scan(body, (s, bad), None, length=cfg.window)
+        return s, bad
+
+    return jax.jit(window)
+
+
 def run(env, policy, cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
     """Evaluates ``policy`` (see :mod:`gam_jax.sim.policies`) on ``cfg``'s episodes.
 
@@ -131,10 +210,16 @@ def run(env, policy, cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
       env: a :class:`gam_jax.sim.env.BatchedEnv` (rendering unless the policy is the
         expert; ``video_envs`` > 0 to record).
 
+    Every batch: reset, ``cfg.wait_steps`` no-op steps (:meth:`BatchedEnv.settle`), then
+    one policy call per chunk (observation rendered, flipped and cropped on the device;
+    policies with ``device_arrays = True`` get it as device arrays, others as numpy) and
+    one jitted call running the chunk's control steps.
+
     Returns a dict with per-episode arrays (``task``, ``axis``, ``level``, ``success``,
     ``length``, ``failed``) and ``frames`` (T, K, S, S, 3) of the first batch's first
     K = min(``video_envs``, episodes) worlds (or None), with ``video_success`` (K,) and
-    ``video_episodes`` (K,): spare worlds of a batch larger than the plan are not filmed.
+    ``video_episodes`` (K,): spare worlds of a batch larger than the plan are not filmed;
+    ``timing`` (:func:`rates`' input: seconds per phase and batch, control steps run).
     """
     from tqdm.auto import tqdm
 
@@ -144,6 +229,17 @@ def run(env, policy, cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
     N = env.num_envs
     n = len(plan)
     is_expert = isinstance(policy, policies.ExpertPolicy)
+    on_device = bool(getattr(policy, "device_arrays", False))
+    view = None if is_expert else _policy_view(env, cfg)
+    windowed = cfg.window > 0 and not is_expert
+    if windowed and not hasattr(policy, "jax_act"):
+        raise ValueError(
+            f"EvalConfig.window={cfg.window} needs a policy with a pure JAX step (jax_act, "
+            f"e.g. policies.JaxFunctionPolicy); {type(policy).__name__} has none: use window=0"
+        )
+    window_fn = _window_fn(env, policy, cfg) if windowed else None
+    clock = _Clock()
+    batch_seconds, batch_steps = [], []
     success = np.zeros(n, bool)
     length = np.zeros(n, np.int32)
     failed = np.zeros(n, bool)
@@ -152,6 +248,8 @@ def run(env, policy, cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
     # The bar counts control steps (a batch's step limit each), so one long batch still
     # moves; a batch that finishes early adds the steps it did not need.
     limits = tasks.max_steps_table()
+    if cfg.max_steps is not None:
+        limits = np.minimum(limits, cfg.max_steps)
     batch_limits = [int(limits[plan.task[s : s + N]].max()) for s in range(0, n, N)]
     bar = tqdm(
         total=sum(-(-b // cfg.chunk) * cfg.chunk for b in batch_limits),
@@ -161,50 +259,83 @@ def run(env, policy, cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
     )
     finished = 0
     for start in range(0, n, N):
+        t_batch = time.perf_counter()
         idx = np.arange(start, start + N)
         real = idx < n
         idx = np.where(real, idx, n - 1)  # pad the last batch with copies of the last one
         task, axis, level = plan.task[idx], plan.axis[idx], plan.level[idx]
         keys = episode_keys(cfg.seed, idx)
-        s = env.reset(
-            keys, jax.numpy.asarray(task), jax.numpy.asarray(axis), jax.numpy.asarray(level)
+        s = clock.run(
+            "reset",
+            env.reset,
+            keys,
+            jax.numpy.asarray(task),
+            jax.numpy.asarray(axis),
+            jax.numpy.asarray(level),
         )
+        if cfg.wait_steps:
+            s = clock.run("physics", env.settle, s, steps=cfg.wait_steps)
         names = [tasks.TASK_NAMES[t] for t in task]
         policy.reset(_instructions(task, axis, level))
         mem = env.expert_memory(s) if is_expert else None
         rec = record and start == 0
         frames = []
-        limit = int(tasks.max_steps_table()[task].max())
+        limit = int(limits[task].max())
         steps = 0
         while steps < limit:
             done = np.asarray(s.done)
             if done.all():
                 break
-            if is_expert:
-                s, mem, _, _, fr = env.run_expert(s, mem, steps=cfg.chunk, record_video=rec)
+            # Windows while a whole one fits the step limit, then single chunks, so both
+            # paths run the same control steps.
+            if windowed and not rec and steps + cfg.window * cfg.chunk <= limit:
+                # observe, policy and physics fused: one phase
+                s, bad = clock.run("window", window_fn, s)
+                bad = np.asarray(bad)
+                if bad.any():
+                    e = int(np.flatnonzero(bad)[0])
+                    raise ValueError(
+                        f"policy returned NaN/inf actions for environment(s) "
+                        f"{np.flatnonzero(bad)[:8].tolist()} within control steps {steps}-"
+                        f"{steps + cfg.window * cfg.chunk}; env {e} ({names[e]})"
+                    )
+                steps += cfg.window * cfg.chunk
+                bar.update(cfg.window * cfg.chunk)
+                continue
+            if is_expert:  # experts act inside the jitted rollout: physics and policy at once
+                s, mem, _, _, fr = clock.run(
+                    "physics", env.run_expert, s, mem, steps=cfg.chunk, record_video=rec
+                )
             else:
-                obs = env.observe(s)
-                obs = {k: np.asarray(v) for k, v in obs.items()}
-                a = policies.check_actions(policy.act(obs), N, ~done, names)
-                a = a[:, : cfg.chunk]
-                s, fr = env.run_chunk(s, a, record_video=rec)
+                obs = clock.run("render", view, s)
+                if not on_device:
+                    obs = {k: np.asarray(v) for k, v in obs.items()}
+                a = clock.run("policy", policy.act, obs)
+                a = policies.check_actions(a, N, ~done, names)[:, : cfg.chunk]
+                s, fr = clock.run("physics", env.run_chunk, s, a, record_video=rec)
             if rec:
                 frames.append(np.asarray(fr))
             steps += cfg.chunk
             bar.update(cfg.chunk)
             bar.set_postfix_str(f"{finished}/{n} episodes", refresh=False)
-        success[idx[real]] = np.asarray(s.success)[real]
-        length[idx[real]] = np.where(
-            np.asarray(s.length) > 0, np.asarray(s.length), np.asarray(s.t)
-        )[real]
-        failed[idx[real]] = np.asarray(s.failed)[real]
+        ok, bad = np.asarray(s.success), np.asarray(s.failed)
+        steps_run = np.where(np.asarray(s.length) > 0, np.asarray(s.length), np.asarray(s.t))
+        if cfg.max_steps is not None:  # the last chunk may run past the cap: not counted
+            within = steps_run <= cfg.max_steps
+            ok, bad = ok & within, bad & within
+            steps_run = np.minimum(steps_run, cfg.max_steps)
+        success[idx[real]] = ok[real]
+        length[idx[real]] = steps_run[real]
+        failed[idx[real]] = bad[real]
         if rec and frames:
             k = min(cfg.video_envs, env.video_envs, int(real.sum()))  # real episodes only
             frames_out = np.concatenate(frames, 0)[:, :k]
-            video_success = np.asarray(s.success)[:k]
+            video_success = ok[:k]
             video_episodes = idx[:k]
         finished += int(real.sum())
-        bar.update(-(-limit // cfg.chunk) * cfg.chunk - steps)
+        batch_seconds.append(time.perf_counter() - t_batch)
+        batch_steps.append(steps + cfg.wait_steps)
+        bar.update(max(0, -(-limit // cfg.chunk) * cfg.chunk - steps))
         bar.set_postfix_str(f"{finished}/{n} episodes")
     bar.close()
     out = {
@@ -215,10 +346,58 @@ def run(env, policy, cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
         "length": length,
         "failed": failed,
         "frames": frames_out,
+        "timing": {
+            "num_envs": N,
+            "batch_seconds": batch_seconds,
+            "batch_steps": batch_steps,
+            "phase_seconds": clock.seconds,
+            "recorded_video": bool(record),
+        },
     }
     if frames_out is not None:
         out["video_success"] = video_success
         out["video_episodes"] = video_episodes
+    return out
+
+
+def rates(results: dict[str, Any]) -> dict[str, Any]:
+    """Throughput of a :func:`run`: episodes/hour and env-steps/s with the policy in the loop.
+
+    ``env_steps`` counts world-steps simulated (every world of a batch, spare and finished
+    ones too, times the control steps the batch ran, wait steps included: the work the
+    device did); ``episode_steps`` the steps of the real episodes alone. Rates divide by the
+    rollout wall clock (reset to the last step, video frames included, XLA compilation of
+    the first batch included); ``steady`` repeats them without the first batch when there
+    were several. ``phase_seconds`` splits the wall clock into ``reset``, ``physics``
+    (control steps, with the experts' actions for the expert and the video frames when
+    filming), ``render`` (the policy's cameras, flip and crop) and ``policy`` (its calls,
+    until their actions are on the host), or ``window`` (all three fused in one compiled
+    call: not separable); ``host`` is the rest (checks, bookkeeping).
+    """
+    t = results["timing"]
+    n_env, secs, steps = t["num_envs"], t["batch_seconds"], t["batch_steps"]
+    phases = dict(t["phase_seconds"])
+    wall = float(sum(secs))
+    phases["host"] = max(0.0, wall - sum(phases.values()))
+
+    def of(seconds, episodes, world_steps):
+        return {
+            "seconds": seconds,
+            "episodes": episodes,
+            "env_steps": world_steps,
+            "episodes_per_hour": 3600.0 * episodes / seconds if seconds > 0 else float("nan"),
+            "env_steps_per_s": world_steps / seconds if seconds > 0 else float("nan"),
+        }
+
+    n = len(results["task"])
+    out = of(wall, n, n_env * int(sum(steps)))
+    out["episode_steps"] = int(np.asarray(results["length"]).sum())
+    out["phase_seconds"] = phases
+    out["num_envs"] = n_env
+    out["batches"] = len(secs)
+    if len(secs) > 1:
+        rest = n - min(n_env, n)
+        out["steady"] = of(float(sum(secs[1:])), rest, n_env * int(sum(steps[1:])))
     return out
 
 

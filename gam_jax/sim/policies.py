@@ -5,7 +5,8 @@ The evaluator calls an observation policy once per action chunk for all environm
 ``(N, C, 7)`` actions in the environment's units (``[-1, 1]``, scaled by
 :class:`~gam_jax.sim.controller.ControlConfig`; gripper > 0.5 closes). ``obs`` holds
 numpy arrays ``images`` (N, V, S, S, 3) uint8, ``proprio`` (N, 7), ``intrinsics``,
-``extrinsics`` and the list ``instruction`` (N strings).
+``extrinsics`` and the list ``instruction`` (N strings). An adapter with ``device_arrays =
+True`` (:class:`GAMPolicy`) gets them as ``jax.Array`` on the simulator's device instead.
 
 * :class:`FunctionPolicy` wraps any ``fn(obs) -> (N, C, 7)``; ``units="physical"`` takes
   actions in metres / radians (the datasets' units) instead.
@@ -84,6 +85,10 @@ class GAMPolicy:
     evaluator's). Passes the two camera views and proprio; converts the denormalised
     actions (metres, radians, gripper 1 = close) to environment units."""
 
+    # The evaluator hands over its observation as device arrays: the frames go from the
+    # renderer into the policy's jitted step without visiting the host.
+    device_arrays = True
+
     def __init__(self, policy, control: ControlConfig | None = None, name: str = "gam"):
         self.policy, self.name = policy, name
         self.control = control or ControlConfig()
@@ -98,10 +103,35 @@ class GAMPolicy:
         self.policy.reset(list(instructions))
 
     def act(self, obs: Obs) -> np.ndarray:
-        out = np.asarray(self.policy.act({"images": obs["images"], "proprio": obs["proprio"]}))
+        proprio = np.asarray(obs["proprio"])  # (N, 7): checked on the host by the Policy
+        out = np.asarray(self.policy.act({"images": obs["images"], "proprio": proprio}))
         if out.ndim == 3 and out.shape[-1] == 7:
             out = to_env_units(out, self.control)
         return out
+
+
+class JaxFunctionPolicy:
+    """A pure JAX function ``obs -> (N, C, 7)`` (environment units) as a policy.
+
+    ``fn`` sees the observation as device arrays (``images``, ``depth``, ``proprio``,
+    ``intrinsics``, ``extrinsics``; no instructions) and must be traceable: the evaluator
+    can then run a window of chunks, policy calls included, as one compiled loop
+    (``EvalConfig.window``). ``act`` is the same function jitted, for the per-chunk path.
+    """
+
+    device_arrays = True
+
+    def __init__(self, fn: Callable[[Obs], Any], name: str = "jax_function"):
+        import jax
+
+        self.jax_act, self.name = fn, name
+        self._act = jax.jit(fn)
+
+    def reset(self, instructions: Sequence[str]) -> None:  # noqa: D102 - no state
+        pass
+
+    def act(self, obs: Obs):
+        return self._act({k: v for k, v in obs.items() if k != "instruction"})
 
 
 class RandomPolicy:

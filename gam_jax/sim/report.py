@@ -178,7 +178,9 @@ def evaluate(
     Returns:
       The report: ``extra``, ``num_envs``, ``image_size``, ``chunk``, the fields of
       :func:`gam_jax.sim.evaluator.summarize`, ``suites`` (:func:`suite_rates`),
-      ``seconds``, ``files`` (report, video, still) and :func:`environment_info`'s
+      ``protocol`` (its settings), ``rates`` (:func:`gam_jax.sim.evaluator.rates`:
+      episodes/hour, env-steps/s, seconds per phase), ``seconds``, ``files`` (report,
+      video, still) and :func:`environment_info`'s
       versions and device.
     """
     out = Path(out)
@@ -191,6 +193,15 @@ def evaluate(
         "num_envs": env.num_envs,
         "image_size": env.config.image_size,
         "chunk": cfg.chunk,
+        "protocol": {
+            "name": cfg.protocol,
+            "episodes": cfg.episodes,
+            "seed": cfg.seed,
+            "wait_steps": cfg.wait_steps,
+            "crop_area": cfg.crop_area,
+            "flip": cfg.flip,
+        },
+        "rates": evaluator.rates(results),
         **evaluator.summarize(results),
         "suites": suite_rates(results),
         "seconds": time.time() - t0,
@@ -212,4 +223,26 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
         success_table(report["suites"]),
         ci_table(report["suites"]),
     ]
+    if report.get("rates"):
+        lines.append(rate_line(report["rates"]))
     return lines
+
+
+def rate_line(r: dict[str, Any]) -> str:
+    """``1234 episodes/hour, 56.7 env-steps/s (N = 16, 12.3 s: physics 40%, render 30%,
+    policy 25%, reset 2%, host 3%)`` and the steady rates without the first batch."""
+    secs = r["seconds"]
+    split = ", ".join(
+        f"{k} {100 * v / secs:.0f}%" for k, v in r["phase_seconds"].items() if secs > 0
+    )
+    line = (
+        f"{r['episodes_per_hour']:.0f} episodes/hour, {r['env_steps_per_s']:.1f} env-steps/s "
+        f"with the policy in the loop (N = {r['num_envs']}, {secs:.1f} s: {split})"
+    )
+    if "steady" in r:
+        st = r["steady"]
+        line += (
+            f"; without the first batch (compilation): {st['episodes_per_hour']:.0f} "
+            f"episodes/hour, {st['env_steps_per_s']:.1f} env-steps/s"
+        )
+    return line
