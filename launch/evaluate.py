@@ -51,6 +51,8 @@ class Args:
     """Centre crop of both views as an area fraction, re-sized back (protocol's; 1 = none)."""
     flip: str | None = None
     """``none``, ``vertical``, ``horizontal`` or ``rotate180`` of the policy's images."""
+    max_steps: int | None = None
+    """Cap on every task's step limit (shortens only; for quick checks)."""
     perturb: tuple[str, ...] = ()
     """Perturbations, e.g. ``camera:1,3,5 lighting noise:5`` (levels 1-5 if none given)."""
     num_envs: int = 64
@@ -138,6 +140,7 @@ def main(args: Args) -> int:
             wait_steps=args.wait_steps,
             crop_area=args.crop_area,
             flip=args.flip,
+            max_steps=args.max_steps,
         )
         num_envs = evaluator.batch_size(cfg, args.num_envs)
         scene = SceneConfig(robot=args.robot)

@@ -39,7 +39,9 @@ def test_bad_settings_name_the_field(kwargs, match):
 
 
 def test_unknown_protocol_lists_the_valid_ones():
-    with pytest.raises(ValueError, match=r"unknown evaluation protocol 'openvla'; valid: \['default', 'libero'\]"):
+    with pytest.raises(
+        ValueError, match=r"unknown evaluation protocol 'openvla'; valid: \['default', 'libero'\]"
+    ):
         evaluator.EvalConfig.from_protocol("openvla")
 
 
