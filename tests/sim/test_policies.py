@@ -149,3 +149,25 @@ def test_video_grid_and_mp4(tmp_path):
     assert n == 5
     video.write_png(tmp_path / "f.png", tiles[-1])
     assert (tmp_path / "f.png").stat().st_size > 100
+
+
+def test_device_frames_stay_on_the_device_through_validation():
+    """A jax.Array of frames is checked by shape and dtype and passed on as it is (no copy
+    to the host and back per policy call); wrong shapes and dtypes are still refused."""
+    import jax.numpy as jnp
+
+    from gam_jax.policy import ObservationError, validate_observation
+
+    imgs = jnp.zeros((2, 2, 8, 8, 3), jnp.uint8)
+    kw = dict(num_envs=2, views=2, image_size=8, proprio_dim=7)
+    out = validate_observation({"images": imgs, "proprio": np.zeros((2, 7))}, **kw)
+    assert out["images"] is imgs and isinstance(out["proprio"], np.ndarray)
+    with pytest.raises(ObservationError, match=r"'images'\] has dtype float32"):
+        validate_observation(
+            {"images": imgs.astype(jnp.float32), "proprio": np.zeros((2, 7))}, **kw
+        )
+    with pytest.raises(ObservationError, match=r"'images'\] has shape \(1, 2, 8, 8, 3\)"):
+        validate_observation({"images": imgs[:1], "proprio": np.zeros((2, 7))}, **kw)
+    assert policies.GAMPolicy.device_arrays and not getattr(
+        policies.RandomPolicy, "device_arrays", False
+    )
