@@ -1,9 +1,13 @@
 """Batched evaluation: episodes of a task suite under perturbations, success statistics.
 
 An evaluation is a list of episodes (task x perturbation (axis, level) x repeat). They
-run in batches of ``num_envs`` worlds: each batch resets all worlds, then alternates one
-policy call (all worlds at once) and one jitted open-loop chunk of control steps until
-every world is done (success, step limit, or unstable physics). Episode ``i`` draws its
+run in batches of ``num_envs`` worlds: each batch resets all worlds, waits the protocol's
+no-op steps (:mod:`gam_jax.sim.protocol`), then alternates one policy call (all worlds at
+once, on device arrays for device policies) and one jitted open-loop chunk of control steps
+until every world is done (success, step limit, or unstable physics); ``window`` fuses
+several such chunks into one compiled loop for pure-JAX policies. :func:`rates` turns the
+run's blocking phase clocks into episodes/hour and env-steps/s; :func:`summarize` gives
+success rates with 95 % Wilson intervals. Episode ``i`` draws its
 randomness from ``(seed, i)`` alone, so results do not depend on the batch size.
 :func:`batch_size` picks ``num_envs`` for a plan (never more worlds than episodes); when the
 last batch is not full its spare worlds replay the last episode, and they are neither
