@@ -53,6 +53,8 @@ class Args:
     """``none``, ``vertical``, ``horizontal`` or ``rotate180`` of the policy's images."""
     max_steps: int | None = None
     """Cap on every task's step limit (shortens only; for quick checks)."""
+    window: int = 0
+    """GAM policies: chunks per compiled call (observe, policy, steps in one lax.scan); 0 = off."""
     perturb: tuple[str, ...] = ()
     """Perturbations, e.g. ``camera:1,3,5 lighting noise:5`` (levels 1-5 if none given)."""
     num_envs: int = 64
@@ -141,7 +143,12 @@ def main(args: Args) -> int:
             crop_area=args.crop_area,
             flip=args.flip,
             max_steps=args.max_steps,
+            window=args.window,
         )
+        if args.window and args.checkpoint == "random":
+            raise ValueError(
+                "--window needs a GAM policy (random actions come from the host); drop --window"
+            )
         num_envs = evaluator.batch_size(cfg, args.num_envs)
         scene = SceneConfig(robot=args.robot)
         # A missing robot model is the user's to install: say so before building anything.

@@ -44,8 +44,8 @@ class EvalConfig:
     seed: base seed of every episode's randomness.
     video_envs: how many worlds of the first batch to record for the video grid.
     wait_steps, crop_area, flip: see :class:`gam_jax.sim.protocol.Protocol`.
-    window: for a policy with a pure JAX step (``jax_act``, e.g.
-      :class:`~gam_jax.sim.policies.JaxFunctionPolicy`), run this many chunks (observe,
+    window: for a policy with a pure JAX step (``jax_step``:
+      :class:`~gam_jax.sim.policies.GAMPolicy`, ``JaxFunctionPolicy``), run this many chunks (observe,
       policy, control steps) as one compiled ``lax.scan`` per host call; 0 = one host
       call per chunk. The filmed first batch always takes the per-chunk path.
     max_steps: if set, caps every task's step limit (it can only shorten episodes: the
@@ -190,19 +190,20 @@ def _window_fn(env, policy, cfg: EvalConfig):
     at once; here the host raises after the window, naming them)."""
     jnp = jax.numpy
 
-    def body(carry, _):
-        s, bad = carry
-        obs = env._observe(s)
-        obs["images"] = protocol_lib.policy_images(obs["images"], cfg.crop_area, cfg.flip)
-        a = jnp.asarray(policy.jax_act(obs), jnp.float32)[:, : cfg.chunk]
-        bad = bad | (~jnp.all(jnp.isfinite(a), axis=(1, 2)) & ~s.done)
-        s, _ = env._run_chunk(s, a)
-        return (s, bad), None
+    def window(s, params, pcarry):
+        def body(carry, _):
+            s, pcarry, bad = carry
+            obs = env._observe(s)
+            obs["images"] = protocol_lib.policy_images(obs["images"], cfg.crop_area, cfg.flip)
+            a, pcarry = policy.jax_step(params, pcarry, obs)
+            a = jnp.asarray(a, jnp.float32)[:, : cfg.chunk]
+            bad = bad | (~jnp.all(jnp.isfinite(a), axis=(1, 2)) & ~s.done)
+            s, _ = env._run_chunk(s, a)
+            return (s, pcarry, bad), None
 
-    def window(s):
         bad = jnp.zeros(s.done.shape, bool)
-        (s, bad), _ = jax.lax.scan(body, (s, bad), None, length=cfg.window)
-        return s, bad
+        (s, pcarry, bad), _ = jax.lax.scan(body, (s, pcarry, bad), None, length=cfg.window)
+        return s, pcarry, bad
 
     return jax.jit(window)
 
@@ -236,10 +237,11 @@ def run(env, policy, cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
     on_device = bool(getattr(policy, "device_arrays", False))
     view = None if is_expert else _policy_view(env, cfg)
     windowed = cfg.window > 0 and not is_expert
-    if windowed and not hasattr(policy, "jax_act"):
+    if windowed and not hasattr(policy, "jax_step"):
         raise ValueError(
-            f"EvalConfig.window={cfg.window} needs a policy with a pure JAX step (jax_act, "
-            f"e.g. policies.JaxFunctionPolicy); {type(policy).__name__} has none: use window=0"
+            f"EvalConfig.window={cfg.window} needs a policy with a pure JAX step (jax_step: "
+            f"policies.GAMPolicy, JaxFunctionPolicy); {type(policy).__name__} has none: use "
+            "window=0"
         )
     window_fn = _window_fn(env, policy, cfg) if windowed else None
     clock = _Clock()
@@ -294,7 +296,10 @@ def run(env, policy, cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
             # paths run the same control steps.
             if windowed and not rec and steps + cfg.window * cfg.chunk <= limit:
                 # observe, policy and physics fused: one phase
-                s, bad = clock.run("window", window_fn, s)
+                s, pcarry, bad = clock.run(
+                    "window", window_fn, s, policy.jax_params(), policy.jax_carry()
+                )
+                policy.jax_set_carry(pcarry)
                 bad = np.asarray(bad)
                 if bad.any():
                     e = int(np.flatnonzero(bad)[0])

@@ -102,6 +102,49 @@ class GAMPolicy:
             )
         self.policy.reset(list(instructions))
 
+    # The pure step of the evaluator's compiled window (EvalConfig.window): params go in
+    # as an argument (not baked into the program as constants), the Policy's rollout state
+    # is the carry. The normalisations run in float32 on the device (act(): float64 on the
+    # host), so the two paths agree to float32 rounding, not bit for bit.
+    def jax_params(self):
+        return self.policy.params
+
+    def jax_carry(self):
+        p = self.policy
+        if p._state is None:
+            raise RuntimeError("GAMPolicy: reset() before the evaluator's window")
+        if p.policy_config.prev_action == "executed":
+            raise ValueError(
+                "EvalConfig.window needs PolicyConfig.prev_action='predicted' (the executed "
+                "actions are reported from the host after every act()); use window=0"
+            )
+        return p._state
+
+    def jax_step(self, params, carry, obs):
+        import jax.numpy as jnp
+
+        from gam_jax.policy import step as policy_step  # the function (package export)
+
+        p, g = self.policy, self.policy.config
+        proprio = obs["proprio"].astype(jnp.float32)
+        if p.proprio_stats is not None:
+            scale, offset = (jnp.asarray(x, jnp.float32) for x in p.proprio_stats.affine())
+            proprio = proprio * scale + offset
+        n = proprio.shape[0]
+        view = jnp.ones((n, g.views), bool)
+        norm, carry = policy_step(
+            p.model, params, carry, obs["images"], proprio, view, decode_horizon=p.decode_horizon
+        )
+        scale, offset = (jnp.asarray(x, jnp.float32) for x in p.action_stats.affine())
+        a = (norm - offset) / scale
+        units = jnp.asarray(
+            [self.control.pos_scale] * 3 + [self.control.rot_scale] * 3 + [1.0], jnp.float32
+        )
+        return a / units, carry
+
+    def jax_set_carry(self, carry) -> None:
+        self.policy._state = carry
+
     def act(self, obs: Obs) -> np.ndarray:
         proprio = np.asarray(obs["proprio"])  # (N, 7): checked on the host by the Policy
         out = np.asarray(self.policy.act({"images": obs["images"], "proprio": proprio}))
@@ -124,7 +167,7 @@ class JaxFunctionPolicy:
     def __init__(self, fn: Callable[[Obs], Any], name: str = "jax_function"):
         import jax
 
-        self.jax_act, self.name = fn, name
+        self.fn, self.name = fn, name
         self._act = jax.jit(fn)
 
     def reset(self, instructions: Sequence[str]) -> None:  # noqa: D102 - no state
@@ -132,6 +175,20 @@ class JaxFunctionPolicy:
 
     def act(self, obs: Obs):
         return self._act({k: v for k, v in obs.items() if k != "instruction"})
+
+    # The pure step the evaluator's compiled window calls (see GAMPolicy for one with state).
+    def jax_params(self):
+        return None
+
+    def jax_carry(self):
+        return None
+
+    def jax_step(self, params, carry, obs):
+        del params
+        return self.fn(obs), carry
+
+    def jax_set_carry(self, carry) -> None:
+        pass
 
 
 class RandomPolicy:

@@ -72,7 +72,7 @@ def main(out: str) -> None:
     cfg = evaluator.EvalConfig(suite="lift_can", episodes=3, crop_area=0.9, window=3)
     pol = policies.JaxFunctionPolicy(fn)
     view = evaluator._policy_view(env, cfg)
-    sw, bad = evaluator._window_fn(env, pol, cfg)(s1)
+    sw, _, bad = evaluator._window_fn(env, pol, cfg)(s1, None, None)
     sh = s1
     for _ in range(3):
         a = np.asarray(pol.act(view(sh)))

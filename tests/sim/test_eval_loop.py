@@ -83,3 +83,34 @@ def test_rates_in_the_report(meta):
 def test_device_policies_get_device_arrays(meta):
     assert meta["types_device"] == ["ArrayImpl"]
     assert meta["types_host"] == ["ndarray"]
+
+
+@pytest.fixture(scope="module")
+def gam_window(tmp_path_factory):
+    """A GAM policy (gam-small, random weights, 28 px) on 2 worlds: ~2.5 min."""
+    pytest.importorskip("transformers")
+    out = tmp_path_factory.mktemp("gam_window")
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONUNBUFFERED": "1"}
+    worker = WORKER.with_name("_gam_window_worker.py")
+    proc = subprocess.run(
+        [sys.executable, str(worker), str(out)], capture_output=True, text=True, timeout=1500,
+        env=env, cwd=Path(__file__).resolve().parents[2],
+    )  # fmt: skip
+    if proc.returncode != 0 or not (out / "gam_window.json").exists():
+        tail = "\n".join((proc.stdout + proc.stderr).splitlines()[-40:])
+        raise RuntimeError(f"GAM window worker failed (exit {proc.returncode}):\n{tail}")
+    return json.loads((out / "gam_window.json").read_text())
+
+
+def test_gam_policy_in_the_compiled_window(gam_window):
+    """3 chunks of a GAM policy in one compiled window against 3 host calls: the same steps,
+    the policy's clock advanced alike, actions equal to float32 rounding (the window
+    normalises in float32 on the device, act() in float64 on the host)."""
+    g = gam_window
+    assert g["t_host"] == g["t_window"] == 3 and g["steps"] == [[12, 12], [12, 12]]
+    assert g["bad"] == [False, False]
+    assert g["first_chunk_action_diff"] <= 1e-5 * g["first_chunk_action_scale"]
+    assert g["max_qpos_moved"] > 0.05 and g["max_qpos_diff"] < 1e-3
+    a, b = g["runs"]["0"], g["runs"]["2"]
+    assert a["success"] == b["success"] and a["length"] == b["length"] == [12, 12]
+    assert "window" in b["phases"] and "window" not in a["phases"]
