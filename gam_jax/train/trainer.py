@@ -303,13 +303,19 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
 
     compiled = False
     try:
-        # A policy directory lost to a kill between the checkpoint's commit and the policy's
-        # rename: written again from the restored state (every process: a collective gather).
-        if resumed is not None and cfg.checkpoint.policy and _agree_missing(workdir, start, pcount):
-            if is_main:
-                missing = policies.policy_dir(workdir, start)
-                log.info("writing %s (missing beside checkpoint %d)", missing, start)
-            policies.write_policy(cfg, state, start, stats, language)
+        # Policy directories lost to a kill between a checkpoint's commit and the policy's
+        # rename: written again, the resumed step's from the restored state, older kept
+        # checkpoints' from their own (every process: a collective gather).
+        if resumed is not None and cfg.checkpoint.policy:
+            for s in sorted(set(ckpts.steps()) | {start}):
+                if s > start or not _agree_missing(workdir, s, pcount):
+                    continue
+                if is_main:
+                    missing = policies.policy_dir(workdir, s)
+                    log.info("writing %s (missing beside checkpoint %d)", missing, s)
+                old = state if s == start else ckpts.restore(s, target)[0]
+                policies.write_policy(cfg, old, s, stats, language)
+                del old
         while step < cfg.steps:
             host = next(loader)
             if "dataset_id" in host:

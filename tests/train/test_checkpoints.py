@@ -258,6 +258,27 @@ def test_rerun_writes_a_policy_directory_lost_to_a_kill(tmp_path, t5_dir):
     assert out["loss_steps"] == [1, 2] and out["losses"] == first["losses"]
 
 
+def test_rerun_writes_every_kept_checkpoints_lost_policy(tmp_path, t5_dir):
+    """Kept checkpoints 2 and 4, both policy directories lost: the rerun writes both, each
+    with the params of its own checkpoint (policy_2 differs from policy_4)."""
+    from gam_jax.policy.checkpoint import PARAMS_FILE
+    from gam_jax.weights import params_io
+
+    cfg = tiny.train_config(tmp_path, steps=4, t5=t5_dir)
+    train(cfg)
+    want = {s: params_io.flatten(params_io.load_params(tmp_path / f"policy_{s}" / PARAMS_FILE)[0])
+            for s in (2, 4)}  # fmt: skip
+    assert any(not np.array_equal(want[2][k], want[4][k]) for k in want[2])
+    for s in (2, 4):
+        shutil.rmtree(tmp_path / f"policy_{s}")
+    out = train(cfg)
+    assert out["start_step"] == 4 and out["trained_steps"] == 0
+    for s in (2, 4):
+        got = params_io.flatten(params_io.load_params(tmp_path / f"policy_{s}" / PARAMS_FILE)[0])
+        assert got.keys() == want[s].keys()
+        assert all(np.array_equal(want[s][k], got[k]) for k in got), s
+
+
 def test_sigterm_saves_a_restorable_checkpoint(tmp_path, t5_dir):
     opts = {"steps": 10_000, "t5": t5_dir, "checkpoint": {"every": 10_000, "async_save": True}}
     cmd = [sys.executable, "-m", "tests.train._worker", "train", str(tmp_path), json.dumps(opts)]
