@@ -30,9 +30,10 @@ DEPTH_SCALE = 1000.0  # stored uint16 value per metre
 def features(image_size: int = 224):
     """The ``tfds.features.FeaturesDict`` of one episode in the sim layout."""
     import numpy as np
-    import tensorflow_datasets as tfds
 
-    f = tfds.features
+    from gam_jax.data.tf_setup import tfds
+
+    f = tfds().features
     obs = {}
     for v in VIEWS:
         obs[f"image_{v}"] = f.Image(shape=(image_size, image_size, 3), encoding_format="jpeg")
@@ -59,5 +60,5 @@ def features(image_size: int = 224):
         "has_depth": f.Scalar(dtype=np.bool_),
     }
     return f.FeaturesDict(
-        {"steps": tfds.features.Dataset(step), "episode_metadata": f.FeaturesDict(meta)}
+        {"steps": f.Dataset(step), "episode_metadata": f.FeaturesDict(meta)}
     )

@@ -342,7 +342,9 @@ class RLDSWriter:
         self._commit(split)
 
     def _start_shard(self, split: str, index: int) -> tuple[_Shard, Any, Path]:
-        import tensorflow as tf
+        from gam_jax.data.tf_setup import tf as tf_module
+
+        tf = tf_module()  # GPUs hidden, start-up noise captured (quiet unless --verbose)
 
         tmp = self.dir / f".{self.name}-{split}.tfrecord-{index:05d}.tmp"
         pending = (_Shard(index=index), tf.io.TFRecordWriter(str(tmp)), tmp)
@@ -436,7 +438,9 @@ class RLDSWriter:
         return out
 
     def _finalize(self) -> None:
-        import tensorflow_datasets as tfds
+        from gam_jax.data.tf_setup import tfds as tfds_module
+
+        tfds = tfds_module()
 
         self.refresh()  # other processes may have committed shards since we started
         if not self._committed:
