@@ -19,9 +19,8 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_two_processes_match_one_process_with_8_devices(tmp_path, t5_dir):
-    opts = {"t5": t5_dir}
-    one = run_worker("multiprocess", tmp_path / "one", opts, devices=8)
+def _two_processes(workdir, opts) -> tuple[list[dict] | None, str]:
+    """Runs the worker as 2 processes; (their RESULT records, or None and the failed log)."""
     port = _free_port()
     procs = []
     for pid in range(2):
@@ -33,7 +32,7 @@ def test_two_processes_match_one_process_with_8_devices(tmp_path, t5_dir):
             "-m",
             "tests.train._worker",
             "multiprocess",
-            str(tmp_path / "two"),
+            str(workdir),
             json.dumps(opts),
         ]
         procs.append(
@@ -41,12 +40,27 @@ def test_two_processes_match_one_process_with_8_devices(tmp_path, t5_dir):
                 cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
             )
         )
-    outs = []
+    outs, failed = [], ""
     for p in procs:
         out, _ = p.communicate(timeout=TIMEOUT)
         lines = [ln for ln in out.splitlines() if ln.startswith("RESULT ")]
-        assert lines, f"process failed (exit {p.returncode}):\n" + "\n".join(out.splitlines()[-30:])
-        outs.append(json.loads(lines[0][7:]))
+        if not lines:
+            failed += f"process failed (exit {p.returncode}):\n" + "\n".join(out.splitlines()[-30:])
+        else:
+            outs.append(json.loads(lines[0][7:]))
+    return (None if failed else outs), failed
+
+
+def test_two_processes_match_one_process_with_8_devices(tmp_path, t5_dir):
+    opts = {"t5": t5_dir}
+    one = run_worker("multiprocess", tmp_path / "one", opts, devices=8)
+    outs, failed = _two_processes(tmp_path / "two", opts)
+    if outs is None and "coordination service" in failed:
+        # The local JAX coordinator's RPCs can time out on a 2-core host under load (seen
+        # once in 4 suite runs, 2026-12-21: "Failed to send RPC to coordination service");
+        # that is the test machine, not the trainer: one more try, in a fresh directory.
+        outs, failed = _two_processes(tmp_path / "two_again", opts)
+    assert outs is not None, failed
     assert [o["process_count"] for o in outs] == [2, 2]
     assert sorted(o["process_index"] for o in outs) == [0, 1]
     assert one["devices"] == 8 and outs[0]["devices"] == 8  # global devices
