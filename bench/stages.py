@@ -25,6 +25,8 @@ import time
 import traceback
 from pathlib import Path
 
+from gam_jax.utils.files import write_text_atomic
+
 T0 = time.time()  # the process start, near enough: this module is imported first
 
 
@@ -62,10 +64,7 @@ class Stages:
         """Rewrites the JSON file (write to a temporary, then rename: never half a file)."""
         if not self.out:
             return
-        self.out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.out.with_name(f".{self.out.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(self.records, indent=1, default=str) + "\n")
-        os.replace(tmp, self.out)
+        write_text_atomic(self.out, json.dumps(self.records, indent=1, default=str) + "\n")
 
     @contextlib.contextmanager
     def stage(self, name: str, rec: dict, *, soft: bool = False):

@@ -34,7 +34,8 @@ import numpy as np
 
 from gam_jax.data import episode_record as er
 from gam_jax.data.stats import ArrayStats, DatasetStats
-from gam_jax.data.writer import _atomic_write, _Shard
+from gam_jax.data.writer import _Shard
+from gam_jax.utils.files import write_text_atomic
 
 log = logging.getLogger(__name__)
 
@@ -139,7 +140,7 @@ class EpisodeRecordWriter:
         props = np.concatenate(handle.proprio) if handle.proprio else np.zeros((0, 7), np.float32)
         np.savez(final.with_name(final.name + ".npz"), action=acts, proprio=props)
         # The JSON sidecar goes last: it is what marks the shard committed.
-        _atomic_write(final.with_name(final.name + ".json"), json.dumps(handle.meta()))
+        write_text_atomic(final.with_name(final.name + ".json"), json.dumps(handle.meta()))
 
     def finalize(self, num_shards: Mapping[str, int]) -> er.Info:
         """Checks every shard of every split is committed, renames them to TFDS-style
@@ -187,7 +188,7 @@ class EpisodeRecordWriter:
             for k in range(n):
                 p = self._path(split, k)
                 p.replace(p.with_name(f"{p.name}-of-{n:05d}"))
-        _atomic_write(self.dir / er.INFO_FILE, info.to_json())
+        write_text_atomic(self.dir / er.INFO_FILE, info.to_json())
         for split, n in num_shards.items():
             for k in range(n):
                 p = self._path(split, k)

@@ -215,7 +215,7 @@ class RLDSWriter:
                     f"{want}; pass overwrite=True to start again"
                 )
         else:
-            _atomic_write(marker, json.dumps(want))
+            write_text_atomic(marker, json.dumps(want))
 
     def _load_committed(self) -> None:
         pat = re.compile(rf"^{re.escape(self.name)}-([a-z0-9_]+)\.tfrecord-(\d{{5}})\.json$")
@@ -375,7 +375,7 @@ class RLDSWriter:
             "num_steps": shard.num_steps,
             "episode_ids": shard.episode_ids,
         }
-        _atomic_write(final.with_name(final.name + ".json"), json.dumps(meta))
+        write_text_atomic(final.with_name(final.name + ".json"), json.dumps(meta))
         self._committed.setdefault(split, {})[shard.index] = shard
         for eid in shard.episode_ids:
             self._done[eid] = split
@@ -542,10 +542,6 @@ class _ShardHandle:
     def _check(self, episode_id: str) -> None:
         if episode_id in self._pending[0].episode_ids or self._w.has_episode(episode_id):
             raise ValueError(f"{self._w.dir}: episode id {episode_id!r} given twice")
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    write_text_atomic(path, text)
 
 
 def _per_step(x, T: int, shape: tuple[int, ...], key: str, where: str) -> np.ndarray:

@@ -64,7 +64,7 @@ def staged(out: Path, *, overwrite: bool, protect: Path | None = None):
 
 
 def write_json(path: Path, data: Mapping[str, Any]) -> None:
-    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    files.write_text_atomic(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
 def read_json(path: Path, fmt: str | None = None) -> dict[str, Any]:

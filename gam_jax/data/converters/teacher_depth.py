@@ -361,7 +361,8 @@ def label_dataset(
     _hide_accelerators_from_tf()
     import tensorflow_datasets as tfds
 
-    from gam_jax.data.writer import RLDSWriter, _atomic_write
+    from gam_jax.data.writer import RLDSWriter
+    from gam_jax.utils.files import write_text_atomic
 
     src = Path(src)
     try:
@@ -394,7 +395,7 @@ def label_dataset(
             "targets": targets,
             "sim_layout": sim,
         }
-        _atomic_write(writer.dir / INFO_FILE, json.dumps(info, indent=2))
+        write_text_atomic(writer.dir / INFO_FILE, json.dumps(info, indent=2))
     teacher = teacher or DepthTeacher(cfg)
     decoders = _skip_images(features)
     summary: dict[str, Any] = {"dir": str(writer.dir), "splits": {}, "frames": 0}
