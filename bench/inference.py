@@ -364,6 +364,32 @@ def measure_point(args, params, batch: int, history: int, attn: str, pred_attn: 
             a.block_until_ready()
             pipe_t.append((time.perf_counter() - t0) / per_round)
 
+    # Version 1 in the same call (--cond-baseline, batch 1): the same step with the phase
+    # chosen on the device (``lax.cond`` on t, phase=None), timed like the raw step, so
+    # the lever's gain is measured on one card whatever card the call lands on.
+    cond_t, cond_warm_s = [], None
+    if args.cond_baseline and batch == 1:
+        import functools
+
+        from gam_jax.policy.step import step as policy_step
+
+        cond_step = jax.jit(
+            functools.partial(
+                policy_step, policy.model, decode_horizon=policy.decode_horizon, phase=None
+            )
+        )
+        t0 = time.perf_counter()
+        cstate = state
+        for i in range(3):
+            a, cstate = cond_step(params, cstate, *dev[i % len(dev)])
+        a.block_until_ready()
+        cond_warm_s = time.perf_counter() - t0
+        for i in range(per_round * args.rounds):
+            t0 = time.perf_counter()
+            a, cstate = cond_step(params, cstate, *dev[i % len(dev)])
+            a.block_until_ready()
+            cond_t.append(time.perf_counter() - t0)
+
     # Where Policy.act's host time goes: validation and the three transfers alone.
     val_t, put_t = [], []
     for i in range(20):
@@ -419,7 +445,11 @@ def measure_point(args, params, batch: int, history: int, attn: str, pred_attn: 
             "median_ms": pipe["median_ms"],
             "rounds_ms": [t * 1e3 for t in pipe_t],
         },
-    ]
+    ] + (
+        [{"name": "jax_step_cond", **common, **stats_ms(cond_t), "warmup_s": cond_warm_s,
+          "note": "version 1: phase chosen on the device (lax.cond), blocking calls"}]
+        if cond_t else []
+    )  # fmt: skip
 
 
 def add_rates(rec: dict, flops: dict) -> None:
@@ -518,6 +548,8 @@ def main(argv=None) -> int:
     p.add_argument("--cache-dir", default="/tmp/gam_jax_compile_cache", help="'' = off")
     p.add_argument("--profile-dir", default=None, help="write a jax.profiler trace here")
     p.add_argument("--tag", default="", help="label stored in every record (e.g. repeat)")
+    p.add_argument("--cond-baseline", action="store_true",
+                   help="batch 1: also time the step with the phase chosen on the device")  # fmt: skip
     p.add_argument("--flops-from", default=None, help="reuse the FLOP counts of this JSON")
     p.add_argument("--shapes-only", action="store_true", help="eval_shape + FLOPs, no arrays")
     p.add_argument("--out", default=None, help="JSON path")
@@ -627,7 +659,7 @@ def main(argv=None) -> int:
             r["point_wall_s"] = wall
             add_rates(r, record["flops"][str(h)])
             record["records"].append(r)
-        a, s, pp = recs
+        a, s, pp = recs[:3]
         say(
             f"B={b:4d} H={h} attn={attn:5s} act {a['median_ms']:8.2f} ms (p90 {a['p90_ms']:.2f}) "
             f"step {s['median_ms']:8.2f} ms (p90 {s['p90_ms']:.2f}) pipelined {pp['median_ms']:8.2f}"
@@ -635,6 +667,9 @@ def main(argv=None) -> int:
             f"{a['first_call_s']:.1f} s  finite={a['finite']}",
             flush=True,
         )
+        for c in recs[3:]:
+            say(f"B={b:4d} H={h} attn={attn:5s} step with lax.cond (version 1) "
+                f"{c['median_ms']:8.2f} ms (p90 {c['p90_ms']:.2f})", flush=True)  # fmt: skip
         gc.collect()
         save()
     if args.profile_dir and dl.allows(30):
