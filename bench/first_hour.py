@@ -33,6 +33,12 @@ def _read(path: Path, missing: list[str]) -> dict | None:
         return None
 
 
+def _policy_step(checkpoint: str | None) -> int | None:
+    """N of a ``.../policy_N`` directory, else None."""
+    tail = Path(checkpoint).name.rpartition("_")[2] if checkpoint else ""
+    return int(tail) if tail.isdigit() else None
+
+
 def planned_suites(cfg: dict) -> list[tuple[str, int]]:
     """(suite, level) of each suite the run's final evaluation was to have: nominal, then
     every level of ``eval.final_perturb`` (``axis:L[,L...]``)."""
@@ -60,13 +66,24 @@ def records(run: Path, variant: str, env: dict) -> list[dict]:
         evaluated_by = "launch/pretrain.py (final evaluation)"
     else:
         evaluated_by = "launch/evaluate.py (after the budget stopped pretrain.py)"
+    # The step of the evaluated policy directory (``.../policy_N``). A run that crashed
+    # writes no summary.json, so the one there can be an earlier call's (seen on the GPU:
+    # a resumed run trained 1 -> 1000 and died, the summary still said step 1): then the
+    # policy's step wins and ``stopped`` says that the end is not known.
+    policy_step = _policy_step((ev or {}).get("checkpoint"))
+    steps, stopped = summary.get("step"), summary.get("stopped")
+    stale = policy_step is not None and (steps is None or steps < policy_step)
+    if stale:
+        steps, stopped = policy_step, "unknown: no summary.json of this run (crashed?)"
     common = {
         "config": cfg.get("name"),
         "variant": variant,
         "device": env.get("device") or (ev or {}).get("device"),
-        "steps": summary.get("step"),
+        "steps": steps,
         "planned_steps": cfg.get("steps"),
-        "stopped": summary.get("stopped"),
+        "stopped": stopped,
+        "policy_step": policy_step,
+        **({"stale_summary_step": summary.get("step")} if stale else {}),
         "evaluated_by": evaluated_by,
         "batch_size": cfg.get("batch_size"),
         "image_size": (cfg.get("model") or {}).get("image_size"),

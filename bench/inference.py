@@ -635,6 +635,14 @@ def main(argv=None) -> int:
             save()
             continue
         say(f"B={b} H={h} {attn}: compiling and timing ({dl.left():.0f} s left)")
+        # On disk while the point runs: a call killed mid-point (compile of B 256 past the
+        # deadline, seen on the H100) still says which point it was in and for how long.
+        record["records"].append(
+            {"name": "in_progress", **base, "started_utc": time.strftime("%H:%M:%S", time.gmtime()),
+             "left_s": round(dl.left(), 1)}
+        )  # fmt: skip
+        save()
+        record["records"].pop()
         t0 = time.perf_counter()
         try:
             recs = measure_point(args, params, b, h, attn, pred_attn, dl)

@@ -104,8 +104,10 @@ def inference_lines(jax_records: list[dict], torch_records: list[dict]) -> list[
             f"{s.get('chunks_per_s', 0):8.1f} | {tm:34s} {ratio}{tag}"
         )
     for r in jax_records + torch_records:
-        if r.get("name") in ("error", "skipped", "torch_error"):
+        if r.get("name") in ("error", "skipped", "torch_error", "in_progress"):
             why = r.get("error") or r.get("why") or ""
+            if r["name"] == "in_progress":  # the call ended inside this point
+                why = f"killed in this point (started {r['started_utc']} UTC, {r['left_s']} s left)"
             lines.append(
                 f"  {r['name']}: B={r.get('batch')} H={r.get('history')} "
                 f"{r.get('attn', r.get('mode', ''))}: {why[:110]}"

@@ -82,3 +82,15 @@ def test_records_of_a_run_that_wrote_nothing(tmp_path):
     recs = first_hour.records(tmp_path / "nothing", "full", ENV)
     assert [r["suite"] for r in recs] == ["nominal"] and recs[0]["success_rate"] is None
     assert len(recs[0]["missing"]) == 4
+
+
+def test_a_summary_older_than_the_evaluated_policy_is_not_reported_as_its_step(tmp_path):
+    # A resumed run that crashed writes no summary.json: the earlier call's (step 1) stays.
+    run = _run_dir(tmp_path, stopped="SIGTERM")
+    (run / "summary.json").write_text(json.dumps({"step": 1, "stopped": "SIGTERM"}))
+    r = first_hour.records(run, "full", ENV)[0]
+    assert r["policy_step"] == 1234 and r["steps"] == 1234 and r["stale_summary_step"] == 1
+    assert r["stopped"].startswith("unknown")
+    # ... and a current summary is taken as it is.
+    r = first_hour.records(_run_dir(tmp_path / "b", stopped="SIGTERM"), "full", ENV)[0]
+    assert r["steps"] == 1234 and r["stopped"] == "SIGTERM" and "stale_summary_step" not in r
