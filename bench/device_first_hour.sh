@@ -13,8 +13,9 @@
 # call of a few seconds parks .whl1 in /tmp (the machine stays warm 30 s: make the next call
 # at once; if it went back, repeat the first call):
 #   run(carry=[".whl1"], command="mkdir -p /tmp/whl1 && cp .whl1/* /tmp/whl1/", timeout_s=120)
-#   run(carry=[".whl2", ".whlgrain", ".whlcore"], command="bash bench/device_first_hour.sh full", timeout_s=600)
-#   run(carry=[".whl2", ".whlgrain", ".whlcore"], command="bash bench/device_first_hour.sh ablation", timeout_s=600)
+#   run(carry=[".whl2", ".whlgrain", ".whlcore", ".whlcache"], command="bash bench/device_first_hour.sh full", timeout_s=600)
+#   run(carry=[".whl2", ".whlgrain", ".whlcore", ".whlcache"], command="bash bench/device_first_hour.sh ablation", timeout_s=600)
+# (.whlcache/caches.tar.xz: the compile caches an earlier call returned in $OUT; optional.)
 # The ablation call on the same warm machine reuses the unpacked sites, Warp's kernel cache
 # and the demonstrations in $WORKROOT/data (FRESH_DATA=1 writes its own).
 #
@@ -85,6 +86,16 @@ if missing:
     sys.exit("device_first_hour: cannot run, missing " + "; ".join(missing)
              + " (see this script's header for how each gets onto the device)")
 PY
+# Compile caches: Warp's CUDA kernels (~230 s of the first call's 322 s of demonstrations on a
+# fresh H100) and XLA's executables (the train step: 86-96 s). Both live in /tmp, so a second
+# call on the warm machine reads them; the end of this script returns them as
+# $OUT/caches.tar.xz, which a later call carries back in .whlcache/ (CACHES=0: neither).
+export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warp_cache}
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/gam_jax_xla_cache}
+export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
+if [ "${CACHES:-1}" = 1 ] && [ -f .whlcache/caches.tar.xz ] && [ ! -d "$WARP_CACHE_PATH" ]; then
+  tar -xJf .whlcache/caches.tar.xz -C /tmp && say "compile caches from .whlcache: $(du -sh /tmp/warp_cache /tmp/gam_jax_xla_cache 2>/dev/null | tr '\n\t' '  ')"
+fi
 LOG_ARGS=""
 $PY -c "import tensorboardX" 2>/dev/null || LOG_ARGS="--log.no-tensorboard"
 command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
@@ -126,4 +137,11 @@ cp "$WORK/plots/loss.png" "$OUT/loss_$VARIANT.png" 2>/dev/null
 say "records"
 # Writes records also without an evaluation (success_rate null, "missing" says why).
 $PY -m bench.first_hour "$WORK" --variant "$VARIANT" --out "$OUT/first_hour_$VARIANT.json" || exit 4
+if [ "${CACHES:-1}" = 1 ] && [ "$WARP_CACHE_PATH" = /tmp/warp_cache ]; then
+  # One file (the call returns 8 at most, 16 MB each): Warp's kernels and XLA's executables.
+  (cd /tmp && tar -cf - warp_cache gam_jax_xla_cache 2>/dev/null | xz -3 -T4 > "$OUT/caches.tar.xz")
+  SZ=$(stat -c %s "$OUT/caches.tar.xz" 2>/dev/null || echo 0)
+  if [ "$SZ" -gt 16000000 ]; then say "caches.tar.xz is $SZ bytes, over 16 MB: not returned"; rm -f "$OUT/caches.tar.xz"
+  else say "compile caches returned: caches.tar.xz, $SZ bytes (carry it back in .whlcache/)"; fi
+fi
 say "done"

@@ -7,6 +7,8 @@
 # "Running it") and bench/device_sim.sh's header (.whl1 / .whl2). Every wheel is for the
 # device image (CPython 3.12, manylinux x86-64). A folder that already exists is left alone
 # (delete it to rebuild). Sizes are printed at the end: one call carries 64 MiB at most.
+# .whlcache/ is not built here: it holds caches.tar.xz, the compile caches a device call of
+# bench/device_first_hour.sh returned in $OUT (copy it in by hand).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-.venv/bin/python}
@@ -29,9 +31,12 @@ core)
   dl .whlcore tyro==1.0.17 docstring_parser==0.18.0 typeguard==4.7.0 tensorboardX==2.6.5 ;;
 grain)
   [ -d .whlgrain ] && { say ".whlgrain exists"; continue; }
-  say ".whlgrain: the grain backend's nine wheels"
-  dl .whlgrain array_record==0.10.0 grain==0.2.18 simplejpeg==1.9.0 pillow==13.0.0 psutil==7.2.2 \
-    portpicker==1.6.0 fsspec==2026.9.0 importlib_resources==7.1.0 zipp==4.1.2 ;;
+  # The five the device image lacks (pillow, psutil, fsspec and zipp are there, KINDS.md):
+  # 11.1 MiB instead of 18.3, room in the call for .whlcache. GRAIN_ALL=1: all nine.
+  say ".whlgrain: the grain backend's wheels"
+  dl .whlgrain array_record==0.10.0 grain==0.2.18 simplejpeg==1.9.0 portpicker==1.6.0 \
+    importlib_resources==7.1.0
+  [ "${GRAIN_ALL:-0}" = 1 ] && dl .whlgrain pillow==13.0.0 psutil==7.2.2 fsspec==2026.9.0 zipp==4.1.2 ;;
 sim)
   [ -d .whl1 ] && [ -d .whl2 ] && { say ".whl1 / .whl2 exist"; continue; }
   say ".whl1 / .whl2: MuJoCo 4.0.1, MJX, Warp 1.20.1, trimesh, tyro; robosuite's Panda"
@@ -76,7 +81,7 @@ ref)
 *) echo "make_carry: unknown part '$w' (core grain sim ref)" >&2; exit 2 ;;
 esac; done
 say "sizes (MiB; one call carries at most 64 with the tracked tree):"
-for d in .whlcore .whlgrain .whl1 .whl2 .ref; do
+for d in .whlcore .whlgrain .whl1 .whl2 .ref .whlcache; do
   [ -d $d ] && printf '  %-10s %6.1f\n' $d "$(du -sb $d | awk '{print $1 / 1048576}')"
 done
 printf '  %-10s %6.1f\n' tracked "$(git ls-files -z | xargs -0 du -cb 2>/dev/null | tail -1 | awk '{print $1 / 1048576}')"
