@@ -120,6 +120,9 @@ class DataConfig:
         converted datasets). Same samples; see docs/data.md for which to use when.
       grain_workers: with the grain backend, worker processes that decode and augment
         (0: in the loading process's threads).
+      grain_group: with grain workers, consecutive samples a worker stacks and sends to
+        the loading process in one transfer (the per-transfer cost in the loading
+        process is paid once per group; same samples, same order for any value).
     """
 
     mixture: MixtureConfig = dataclasses.field(default_factory=MixtureConfig)
@@ -142,6 +145,7 @@ class DataConfig:
     prefetch: int = 2
     backend: str = "tfds"
     grain_workers: int = 0
+    grain_group: int = 16
 
     def __post_init__(self):
         if self.batch_size < 1:
@@ -159,6 +163,8 @@ class DataConfig:
             raise ValueError(f"DataConfig.backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.grain_workers < 0:
             raise ValueError(f"DataConfig.grain_workers must be >= 0, got {self.grain_workers}")
+        if self.grain_group < 1:
+            raise ValueError(f"DataConfig.grain_group must be >= 1, got {self.grain_group}")
         if self.parallel == 0 or self.parallel < -1:
             raise ValueError(
                 f"DataConfig.parallel must be -1 (autotune) or >= 1, got {self.parallel}"

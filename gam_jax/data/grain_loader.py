@@ -17,6 +17,9 @@ import collections
 import json
 import os
 import shutil
+import signal
+import threading
+import time
 from pathlib import Path
 
 from gam_jax.data import grain_pipeline
@@ -24,18 +27,57 @@ from gam_jax.data.grain_pipeline import GrainPipeline
 from gam_jax.data.loader import Loader, reseed
 
 STATE_FILE = "grain_state.json"
+# Arrays smaller than this travel pickled in the queue message rather than in a shared-memory
+# block of their own (Grain's default, 0, makes a block of every array: creating, mapping
+# and unlinking ~15 per sample was most of the loading process's cost per sample).
+MIN_SHM_BYTES = 64 << 10
+_PARENT_POLL_S = 1.0
+
+
+def group_size(cfg) -> int:
+    """Samples per element of the Grain stream: ``cfg.grain_group`` with worker processes
+    (one transfer each), 1 in-process (nothing to transfer)."""
+    return cfg.grain_group if cfg.grain_workers > 0 else 1
+
+
+def _exit_with_parent(ppid: int) -> None:
+    while os.getppid() == ppid:
+        time.sleep(_PARENT_POLL_S)
+    os._exit(0)
+
+
+def _worker_init(index: int, count: int) -> None:
+    """Runs first in each Grain worker process.
+
+    A SIGTERM (or Ctrl-C's SIGINT) to the process group reaches the workers too; the
+    trainer's handler answers it by saving a checkpoint, which needs the loader to go on
+    delivering batches until the current step is done. So the workers ignore both, and
+    go when the loading process stops them (``close``, or Grain's exit hook) -- or, as
+    they no longer die with the group, when it is gone (a SIGKILL): a thread watches
+    the parent.
+    """
+    del index, count
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
 
 
 def _iterator(pipeline: GrainPipeline):
+    """Grain's iterator of groups (:func:`grain_pipeline.stack_samples`) of
+    :func:`group_size` consecutive samples: the stream of samples is the same for any
+    group size and worker count (a worker takes every ``grain_workers``-th group, and
+    ``mp_prefetch`` interleaves them back in order)."""
     import grain
 
     cfg = pipeline.cfg
+    g = group_size(cfg)
     threads = grain.ReadOptions().num_threads if cfg.parallel == -1 else cfg.parallel
     # Grain wants at least one buffered element per reader thread.
     opts = grain.ReadOptions(
-        num_threads=threads, prefetch_buffer_size=max(cfg.prefetch * cfg.batch_size, threads)
+        num_threads=threads,
+        prefetch_buffer_size=max(-(-cfg.prefetch * cfg.batch_size // g), threads),
     )
-    ds = pipeline.dataset.to_iter_dataset(opts)
+    ds = grain_pipeline.grouped(pipeline.dataset, g).to_iter_dataset(opts)
     if cfg.grain_workers > 0:
         from absl import flags
 
@@ -43,24 +85,47 @@ def _iterator(pipeline: GrainPipeline):
         # absl.app has not parsed them: take their defaults.
         if not flags.FLAGS.is_parsed():
             flags.FLAGS.mark_as_parsed()
-        ds = ds.mp_prefetch(grain.MultiprocessingOptions(num_workers=cfg.grain_workers))
+        ds = grain.experimental.WithOptionsIterDataset(
+            ds, grain.experimental.DatasetOptions(min_shm_size=MIN_SHM_BYTES)
+        )
+        ds = ds.mp_prefetch(
+            grain.MultiprocessingOptions(num_workers=cfg.grain_workers),
+            worker_init_fn=_worker_init,
+        )
     return iter(ds)
 
 
 class GrainLoader(Loader):
-    """Iterator of batches (numpy dicts, ``gam_jax/batch.py`` layout) from Grain."""
+    """Iterator of batches (numpy dicts, ``gam_jax/batch.py`` layout) from Grain.
+
+    Grain's stream is of groups of samples (:func:`_iterator`); the loader hands them
+    out one at a time and keeps, for :meth:`save`, Grain's state before the current
+    group and how many of its samples were taken.
+    """
 
     def __init__(self, pipeline: GrainPipeline, *, batch_size: int | None = None):
         self.pipeline = pipeline
         self.cfg = pipeline.cfg
         self.batch_size = batch_size or self.cfg.batch_size
+        self.group = group_size(self.cfg)
         self._it = _iterator(pipeline)
+        self._pending: collections.deque = collections.deque()
+        self._group_state = None  # Grain's state before the current group
+        self._taken = 0  # samples of the current group handed out
         self.step = 0
         self.skipped: collections.Counter[str] = collections.Counter()
         self.last_meta = None
 
+    def _next_group(self) -> None:
+        state = self._it.get_state()
+        self._pending = collections.deque(grain_pipeline.unstack_samples(next(self._it)))
+        self._group_state, self._taken = state, 0
+
     def _next_sample(self) -> dict:
-        return next(self._it)
+        if not self._pending:
+            self._next_group()
+        self._taken += 1
+        return self._pending.popleft()
 
     def close(self) -> None:
         """Stops Grain's reader threads and worker processes (also done at exit)."""
@@ -74,9 +139,14 @@ class GrainLoader(Loader):
         tmp = path.with_name(path.name + f".tmp{os.getpid()}")
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
-        (tmp / STATE_FILE).write_text(json.dumps(self._it.get_state()) + "\n")
+        # Mid-group: the state before the group, and how many of its samples to drop.
+        mid = bool(self._pending)
+        it_state = self._group_state if mid else self._it.get_state()
+        (tmp / STATE_FILE).write_text(json.dumps(it_state) + "\n")
         state = {
             "step": self.step,
+            "group_size": self.group,
+            "group_offset": self._taken if mid else 0,
             "skipped": dict(self.skipped),
             "seed": self.pipeline.seed,
             "backend": "grain",
@@ -100,7 +170,22 @@ class GrainLoader(Loader):
             raise ValueError(
                 f"{path}: saved with seed {state['seed']}, this loader has {self.pipeline.seed}"
             )
+        # Grain's state counts groups: it means other samples under another group size.
+        saved_group = int(state.get("group_size", 1))
+        if saved_group != self.group:
+            raise ValueError(
+                f"{path}: saved with {saved_group} samples per Grain element, this loader "
+                f"has {self.group} (DataConfig.grain_group / grain_workers: set them as "
+                "when it was saved, or resume='reseed')"
+            )
         self._it.set_state(json.loads(it_file.read_text()))
+        self._pending.clear()
+        self._group_state, self._taken = None, 0
+        offset = int(state.get("group_offset", 0))
+        if offset:
+            self._next_group()
+            for _ in range(offset):
+                self._next_sample()
         self.step = int(state["step"])
         self.skipped = collections.Counter(state["skipped"])
 

@@ -279,3 +279,44 @@ def build(
     else:
         ds = ds.map(decode)
     return GrainPipeline(cfg, sources, ds, with_depth, process_index, process_count, seed)
+
+
+def stack_samples(samples: list[dict]) -> dict:
+    """n canonical samples -> one group: each numpy value stacked to (n, ...), any other
+    value (bytes) kept as a length-n list. What a Grain worker sends to the loading
+    process in one transfer (a few shared-memory blocks for the group instead of one per
+    array of every sample: the per-element cost of ``mp_prefetch``)."""
+    return {
+        k: np.stack([s[k] for s in samples])
+        if isinstance(samples[0][k], (np.ndarray, np.generic))
+        else [s[k] for s in samples]
+        for k in samples[0]
+    }
+
+
+def unstack_samples(group: dict) -> list[dict]:
+    """The inverse of :func:`stack_samples`: the group's samples, in order (their arrays
+    are views of the group's)."""
+    n = len(next(iter(group.values())))
+    return [{k: v[i] for k, v in group.items()} for i in range(n)]
+
+
+class GroupOf:
+    """Group index ``k`` -> :func:`stack_samples` of samples ``[k g, (k + 1) g)`` of a
+    ``MapDataset`` (the last group of a finite one may be shorter)."""
+
+    def __init__(self, dataset, g: int):
+        self.dataset, self.g, self.n = dataset, g, len(dataset)
+
+    def __call__(self, k: int) -> dict:
+        lo = k * self.g
+        return stack_samples([self.dataset[i] for i in range(lo, min(lo + self.g, self.n))])
+
+
+def grouped(dataset, g: int):
+    """The ``MapDataset`` of groups of ``g`` consecutive samples of ``dataset``. Not
+    ``MapDataset.batch``: its length is computed in floats, which overflows for an endless
+    (``repeat``-ed, length ``sys.maxsize``) stream when ``g`` is 1."""
+    import grain
+
+    return grain.MapDataset.range(-(-len(dataset) // g)).map(GroupOf(dataset, g))
