@@ -292,8 +292,11 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
         pending.clear()
         return newest
 
+    saved = {start}  # steps with a checkpoint (the resumed one, or nothing to save at 0)
+
     def save(s: int) -> None:
         drain()
+        saved.add(s)
         ckpts.save(s, state, meta_for(s), loader if exact_data else None)
         if cfg.checkpoint.policy:
             policies.write_policy(cfg, state, s, stats, language)
@@ -317,7 +320,20 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
                 policies.write_policy(cfg, old, s, stats, language)
                 del old
         while step < cfg.steps:
-            host = next(loader)
+            try:
+                host = next(loader)
+            except Exception:
+                # A signal to the whole process group can also end the loader's worker
+                # processes (e.g. a data library that does not shield them). The state
+                # is intact: the signal still means "save and stop". One process only:
+                # with several, the others would wait in the save's collectives.
+                if not signals.received or pcount > 1:
+                    raise
+                log.exception("the loader failed after %s; saving step %d", signals.received, step)
+                if step not in saved:
+                    save(step)
+                stopped = signals.received
+                break
             if "dataset_id" in host:
                 np.add.at(seen, np.clip(host["dataset_id"], 0, len(seen) - 1), 1)
             batch = model_batch(host, cfg.model)

@@ -125,6 +125,14 @@ def _kwargs(opts: dict) -> dict:
         kw["log"] = C.LogConfig(**kw["log"])
     if "mesh" in kw:
         kw["mesh"] = C.MeshConfig(**kw["mesh"])
+    if "data" in kw:  # {"mixture": {...}, other DataConfig fields}
+        from gam_jax.data.config import DataConfig, MixtureConfig
+
+        d = dict(kw["data"])
+        mix = d.pop("mixture", {})
+        if "datasets" in mix:
+            mix["datasets"] = tuple(mix["datasets"])
+        kw["data"] = DataConfig(mixture=MixtureConfig(**mix), **d)
     return kw
 
 
