@@ -65,6 +65,11 @@ class Args:
     """Base seed: episode i draws its randomness from (seed, i) (protocol's; 0)."""
     image_size: int | None = None
     """Camera resolution given to the policy (default: the policy's; 224)."""
+    render_size: int | None = None
+    """Camera side the simulator renders at; the frames are then resized to the policy's
+    image size with the data pipeline's bicubic kernel, as the pipeline resized the
+    training demonstrations (96 -> 84 for ``first-hour-gpu``). Default: the policy
+    directory's ``render_size`` (written by the trainer), else the policy's image size."""
     robot: str = "robosuite"
     """``robosuite`` or ``menagerie``."""
     out: str = "runs/eval"
@@ -159,10 +164,15 @@ def main(args: Args) -> int:
         control = ControlConfig()
         policy, image_size, chunk = make_policy(args, control, num_envs, seed=cfg.seed)
         video_envs = min(max(args.video_envs, 0), num_envs)
-        cfg = dataclasses.replace(cfg, chunk=chunk, video_envs=video_envs)
+        render = args.render_size
+        if render is None:
+            inner = getattr(policy, "policy", None)  # GAMPolicy -> gam_jax.policy.Policy
+            render = getattr(inner, "render_size", None) or image_size
+        resize = None if render == image_size else image_size
+        cfg = dataclasses.replace(cfg, chunk=chunk, video_envs=video_envs, image_size=resize)
         from gam_jax.sim.env import BatchedEnv, EnvConfig  # MJX-Warp: a slow import, last
 
-        env_cfg = EnvConfig(scene=scene, control=control, image_size=image_size, depth=False)
+        env_cfg = EnvConfig(scene=scene, control=control, image_size=render, depth=False)
     expert = args.checkpoint == "expert"
     t0 = time.time()
     env = BatchedEnv(

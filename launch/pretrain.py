@@ -111,6 +111,8 @@ def demo_command(cfg, root: Path) -> list[str]:
     """The ``launch/make_demos.py`` command that writes ``cfg.demos`` into ``root`` in the
     format ``cfg.data.backend`` reads: RLDS for tfds, episode records without TensorFlow
     (``--no-rlds --arrayrecord``) for grain."""
+    from gam_jax.train.config import demo_image_size
+
     demos = cfg.demos
     cmd = [
         sys.executable,
@@ -122,7 +124,7 @@ def demo_command(cfg, root: Path) -> list[str]:
         "--num-envs",
         str(demos.num_envs),
         "--image-size",
-        str(max(demos.image_size, cfg.model.image_size)),
+        str(demo_image_size(cfg)),
         "--suite",
         demos.suite,
     ]

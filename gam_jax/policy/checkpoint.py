@@ -16,6 +16,9 @@ A policy directory holds
   paths resolve against the policy directory), a hub id, or null for models without
   language; ``tokenizer`` is ``"hf"`` (the tokenizer files beside the T5 weights) or
   ``"bytes"`` (:class:`gam_jax.models.t5.ByteTokenizer`, for models trained with it);
+  ``render_size`` (optional): the camera side the training frames were rendered at
+  before the data pipeline resized them to the model's (``launch/evaluate.py`` renders
+  at it and resizes the same way; null or absent = the model's own side);
 * ``t5/``: a copy of the T5 checkpoint when saved with ``bundle_t5=True``.
 
 ``load_policy`` also reads the reference GAM's training checkpoint (``.pt``, through
@@ -58,6 +61,7 @@ def save_policy(
     tokenizer: str = "hf",
     bundle_t5: bool = False,
     overwrite: bool = False,
+    render_size: int | None = None,
 ) -> Path:
     """Writes a policy directory (atomically: a crash leaves no half-written directory).
 
@@ -68,6 +72,8 @@ def save_policy(
       t5: T5 checkpoint directory or hub id (ignored when the model has no language).
       tokenizer: ``"hf"`` or ``"bytes"`` (see the module docstring).
       bundle_t5: copy the local ``t5`` directory into the policy directory.
+      render_size: the camera side of the training frames before the pipeline resized
+        them (the simulator demonstrations' side); None = the model's image size.
     """
     from gam_jax.weights import params_io
 
@@ -92,6 +98,8 @@ def save_policy(
         "t5": BUNDLED_T5 if (uses_language and bundle_t5) else t5_entry,
         "tokenizer": tokenizer,
     }
+    if render_size is not None and render_size != config.image_size:
+        spec["render_size"] = int(render_size)
     with files.atomic_directory(directory, overwrite=overwrite) as tmp:
         params_io.save_params(params, tmp / PARAMS_FILE, config=spec["config"])
         if uses_language and bundle_t5:
@@ -182,6 +190,7 @@ def load_policy(
         proprio = spec.get("proprio_stats")
         proprio_stats = None if proprio is None else NormStats.from_dict(proprio)
         t5_entry, tok_entry, base = spec["t5"], spec["tokenizer"], source
+        render_size = spec.get("render_size")
     elif source.suffix in REFERENCE_SUFFIXES:
         from gam_jax.weights import gam_reference
 
@@ -192,6 +201,7 @@ def load_policy(
         action_stats, proprio_stats = ckpt.action_stats, ckpt.proprio_stats
         pred = ckpt.raw_config.get("predictor") or {}
         t5_entry, tok_entry, base = pred.get("t5_model", t5_weights.PAPER_HUB_ID), "hf", None
+        render_size = None
     else:
         raise ValueError(
             f"{source}: not a policy directory or a reference checkpoint "
@@ -207,7 +217,7 @@ def load_policy(
             config.predictor.language_dim,
             tokenizer or tok_entry,
         )
-    return Policy(
+    policy = Policy(
         config,
         params,
         action_stats,
@@ -215,3 +225,5 @@ def load_policy(
         language_encoder=language_encoder,
         policy_config=PolicyConfig(num_envs=num_envs, history=history),
     )
+    policy.render_size = render_size
+    return policy

@@ -209,11 +209,15 @@ class Policy:
         self._awaiting_executed = False
         self.prompts: list[str] | None = None
         self.last_actions_normalized: np.ndarray | None = None
+        # The camera side the training frames were rendered at before the data pipeline
+        # resized them to config.image_size (a policy directory's ``render_size``); None =
+        # config.image_size. Evaluators render at it and resize (gam_jax.sim.protocol).
+        self.render_size: int | None = None
 
     def with_options(self, **changes) -> Policy:
         """The same model, params and stats with ``PolicyConfig`` fields changed, e.g.
         ``load_policy(path).with_options(**REFERENCE_ROLLOUT)``."""
-        return Policy(
+        out = Policy(
             self.config,
             self.params,
             self.action_stats,
@@ -221,6 +225,8 @@ class Policy:
             language_encoder=self.language_encoder,
             policy_config=dataclasses.replace(self.policy_config, **changes),
         )
+        out.render_size = self.render_size
+        return out
 
     @property
     def t(self) -> int:

@@ -52,6 +52,11 @@ class EvalConfig:
     max_steps: if set, caps every task's step limit (it can only shorten episodes: the
       environment still ends each at its task's own limit); an episode cut short counts
       as a failure of its length so far (the reference's ``--max-steps``; quick checks).
+    image_size: the side of the frames the policy gets; None = the cameras' own. Set it
+      when the cameras render at the demonstrations' side (say 96 for a policy trained at
+      84 on demonstrations rendered at 96): after the crop the frames are resized to it
+      with the data pipeline's bicubic kernel, the image formation of the training frames
+      (:func:`gam_jax.sim.protocol.policy_images`).
     protocol: the name of the preset these settings came from (recorded in reports).
     """
 
@@ -67,6 +72,7 @@ class EvalConfig:
     protocol: str = "default"
     window: int = 0
     max_steps: int | None = None
+    image_size: int | None = None
 
     def __post_init__(self):
         protocol_lib.check("EvalConfig", self.episodes, self.wait_steps, self.crop_area, self.flip)
@@ -74,6 +80,8 @@ class EvalConfig:
             raise ValueError(f"EvalConfig.chunk must be >= 1, got {self.chunk}")
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"EvalConfig.max_steps must be >= 1 or None, got {self.max_steps}")
+        if self.image_size is not None and self.image_size < 8:
+            raise ValueError(f"EvalConfig.image_size must be >= 8 or None, got {self.image_size}")
         if self.window < 0:
             raise ValueError(f"EvalConfig.window must be >= 0 (0 = off), got {self.window}")
         tasks.resolve_suite(self.suite)
@@ -178,7 +186,9 @@ def _policy_view(env, cfg: EvalConfig):
 
     def view(s):
         obs = env._observe(s)
-        obs["images"] = protocol_lib.policy_images(obs["images"], cfg.crop_area, cfg.flip)
+        obs["images"] = protocol_lib.policy_images(
+            obs["images"], cfg.crop_area, cfg.flip, cfg.image_size
+        )
         return obs
 
     return jax.jit(view)
@@ -195,7 +205,9 @@ def _window_fn(env, policy, cfg: EvalConfig):
         def body(carry, _):
             s, pcarry, bad = carry
             obs = env._observe(s)
-            obs["images"] = protocol_lib.policy_images(obs["images"], cfg.crop_area, cfg.flip)
+            obs["images"] = protocol_lib.policy_images(
+                obs["images"], cfg.crop_area, cfg.flip, cfg.image_size
+            )
             a, pcarry = policy.jax_step(params, pcarry, obs)
             a = jnp.asarray(a, jnp.float32)[:, : cfg.chunk]
             bad = bad | (~jnp.all(jnp.isfinite(a), axis=(1, 2)) & ~s.done)

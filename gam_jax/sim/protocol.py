@@ -88,26 +88,35 @@ def crop_window(size: int, crop_area: float) -> tuple[int, int]:
     return int(top), int(ch)
 
 
-def policy_images(images: jnp.ndarray, crop_area: float = 1.0, flip: str = "none") -> jnp.ndarray:
-    """(..., S, S, 3) uint8 camera frames -> what the policy sees, on the device.
+def policy_images(
+    images: jnp.ndarray, crop_area: float = 1.0, flip: str = "none", size: int | None = None
+) -> jnp.ndarray:
+    """(..., R, R, 3) uint8 camera frames -> what the policy sees, (..., S, S, 3), on the device.
 
     Flip first (the reference flips in its environment wrapper), then the centre crop and
-    a bicubic resize back to S with the training pipeline's evaluation kernel (TensorFlow's
-    half-pixel ``ResizeBicubic`` taps, :func:`gam_jax.data.augment_np.bicubic_taps`, and
-    its uint8 rounding), so a policy sees live frames as it saw evaluation-mode training
-    frames. ``crop_area`` and ``flip`` are static (Python values).
+    a bicubic resize to S (``size``; None = R, the frames' own side) with the training
+    pipeline's kernel (TensorFlow's half-pixel ``ResizeBicubic`` taps,
+    :func:`gam_jax.data.augment_np.bicubic_taps`, and its uint8 rounding), so a policy sees
+    live frames as it saw evaluation-mode training frames. Frames rendered at the
+    demonstrations' side R and resized here are the training frames' image formation
+    (``augment_np.prepare_rgb``: crop, then resize when the side differs); frames rendered
+    at S directly are not (no downsampling filter: sharper, aliased edges).
+    ``crop_area``, ``flip`` and ``size`` are static (Python values).
     """
     if flip in ("vertical", "rotate180"):
         images = images[..., ::-1, :, :]
     if flip in ("horizontal", "rotate180"):
         images = images[..., :, ::-1, :]
-    if crop_area >= 1.0:
+    side_in = images.shape[-2]
+    size = side_in if size is None else int(size)
+    if crop_area >= 1.0 and size == side_in:
         return images
     from gam_jax.data import augment_np
 
-    size = images.shape[-2]
-    top, side = crop_window(size, crop_area)
+    top, side = crop_window(side_in, crop_area)
     x = images[..., top : top + side, top : top + side, :]
+    if side == size:  # as prepare_rgb: no resize at the same side
+        return x
     idx, w = augment_np.bicubic_taps(side, size)  # (S, 4) numpy: constants of the trace
     x = _taps(x, idx, w, axis=-3)  # rows
     x = _taps(x, idx, w, axis=-2)  # columns

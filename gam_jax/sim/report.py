@@ -182,7 +182,8 @@ def evaluate(
       extra: entries put first in the report (checkpoint, arguments, ...).
 
     Returns:
-      The report: ``extra``, ``num_envs``, ``image_size``, ``chunk``, the fields of
+      The report: ``extra``, ``num_envs``, ``image_size`` (the cameras' side),
+      ``policy_image_size`` (the side of the frames the policy got), ``chunk``, the fields of
       :func:`gam_jax.sim.evaluator.summarize`, ``suites`` (:func:`suite_rates`),
       ``protocol`` (its settings), ``rates`` (:func:`gam_jax.sim.evaluator.rates`:
       episodes/hour, env-steps/s, seconds per phase), ``seconds``, ``files`` (report,
@@ -198,6 +199,7 @@ def evaluate(
         **(extra or {}),
         "num_envs": env.num_envs,
         "image_size": env.config.image_size,
+        "policy_image_size": cfg.image_size or env.config.image_size,
         "chunk": cfg.chunk,
         "protocol": {
             "name": cfg.protocol,

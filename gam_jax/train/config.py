@@ -249,6 +249,15 @@ class DemoConfig:
             _bad(self, "image_size", "must be an int >= 8")
 
 
+def demo_image_size(cfg: TrainConfig) -> int:
+    """The camera side ``launch/pretrain.py`` renders the run's demonstrations at: the
+    larger of ``demos.image_size`` and the model's (the data pipeline resizes them to the
+    model's). The run's simulator evaluations render at it too and resize the same way
+    (:mod:`gam_jax.train.evaluation`): frames rendered at the model's side directly are
+    not what the policy was trained on."""
+    return max(cfg.demos.image_size, cfg.model.image_size)
+
+
 @dataclasses.dataclass(frozen=True)
 class InitConfig:
     """Where the weights come from (default: random initialisation)."""
@@ -611,5 +620,6 @@ __all__ = [
     "get_config",
     "giant_model",
     "check_geometry_overrides",
+    "demo_image_size",
     "with_model_geometry",
 ]

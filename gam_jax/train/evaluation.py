@@ -13,8 +13,10 @@ evaluation of a run sees the same scenes and the curve over steps compares like 
 
 The batched environment (MJX-Warp scene, renderer, jitted physics) is built on the first
 call and kept for the rest of the run; the policy step compiles once as well (the params
-are an argument, not a constant). Its camera side is ``cfg.model.image_size`` and it
-executes ``cfg.model.chunk`` actions open loop per policy call. At most ``eval.num_envs``
+are an argument, not a constant). Its cameras render at the side the run's
+demonstrations were rendered at (:func:`render_size`) and the frames are resized to
+``cfg.model.image_size`` with the data pipeline's bicubic kernel, as the pipeline resized the
+demonstrations into training frames; it executes ``cfg.model.chunk`` actions open loop per policy call. At most ``eval.num_envs``
 worlds run together, never more than there are episodes
 (:func:`gam_jax.sim.evaluator.batch_size`). Warp's messages follow
 :mod:`gam_jax.utils.console` (quiet unless ``--verbose``).
@@ -57,8 +59,24 @@ import numpy as np
 from gam_jax.sim import evaluator as sim_eval
 from gam_jax.train.config import TrainConfig
 from gam_jax.train.policies import host_params, norm_stats
+from gam_jax.train.policies import render_size as policies_render_size
 
 PREFIX = "eval/"
+
+
+def render_size(cfg: TrainConfig) -> int:
+    """The camera side of the run's simulator evaluations
+    (:func:`gam_jax.train.policies.render_size`: its demonstrations' side when it trains on
+    data). The policy gets the frames resized to the model's side (``EvalConfig.image_size``):
+    rendering at the model's side directly gives sharper, aliased frames than the
+    pipeline's bicubic downsampling of the demonstrations, which a policy trained on the
+    latter does not read the same way."""
+    return policies_render_size(cfg)
+
+
+def _policy_size(cfg: TrainConfig) -> int | None:
+    size = cfg.model.image_size
+    return None if render_size(cfg) == size else size
 
 
 def sim_config(cfg: TrainConfig) -> sim_eval.EvalConfig:
@@ -70,6 +88,7 @@ def sim_config(cfg: TrainConfig) -> sim_eval.EvalConfig:
         chunk=cfg.model.chunk,
         seed=cfg.seed,
         video_envs=0,
+        image_size=_policy_size(cfg),
     )
 
 
@@ -85,6 +104,7 @@ def final_sim_config(cfg: TrainConfig, num_envs: int | None = None) -> sim_eval.
         chunk=cfg.model.chunk,
         seed=e.final_seed,
         video_envs=video,
+        image_size=_policy_size(cfg),
     )
 
 
@@ -118,6 +138,7 @@ def final_evaluation(
         "run": cfg.name,
         "eval_config": dataclasses.asdict(sim_cfg),
         "video_size": cfg.eval.final_video_size,
+        "render_size": render_size(cfg),
         # A policy directory rewritten by another run of the same workdir is not reused.
         "policy_written": (policy_dir / "policy.json").stat().st_mtime,
     }
@@ -130,7 +151,7 @@ def final_evaluation(
     control = ControlConfig()
     from gam_jax.sim.env import BatchedEnv, EnvConfig  # MJX-Warp: a slow import, last
 
-    env_cfg = EnvConfig(control=control, image_size=policy.config.image_size, depth=False)
+    env_cfg = EnvConfig(control=control, image_size=render_size(cfg), depth=False)
     t0 = time.time()
     env = BatchedEnv(
         env_cfg,
@@ -194,9 +215,7 @@ class PeriodicEval:
             # Warp's lines follow gam_jax.utils.console's verbosity (BatchedEnv sets it up).
             from gam_jax.sim.env import BatchedEnv, EnvConfig
 
-            env_cfg = EnvConfig(
-                control=self.control, image_size=self.cfg.model.image_size, depth=False
-            )
+            env_cfg = EnvConfig(control=self.control, image_size=render_size(self.cfg), depth=False)
             self._env = BatchedEnv(env_cfg, num_envs=self.num_envs, render=True)
         return self._env
 

@@ -83,7 +83,18 @@ def write_policy(cfg: TrainConfig, state, step: int, stats: dict, language) -> P
         tokenizer="bytes" if language is None else language.tokenizer,
         bundle_t5=bundle,
         overwrite=True,
+        render_size=render_size(cfg),
     )
+
+
+def render_size(cfg: TrainConfig) -> int:
+    """The camera side of the run's training frames before the pipeline resized them: its
+    demonstrations' (:func:`gam_jax.train.config.demo_image_size`) when it trains on data,
+    else (synthetic batches) the model's. Policy directories record it; the run's simulator
+    evaluations render at it and resize to the model's side as the pipeline did."""
+    from gam_jax.train.config import demo_image_size
+
+    return demo_image_size(cfg) if cfg.source == "rlds" else cfg.model.image_size
 
 
 def is_complete(directory: Path) -> bool:

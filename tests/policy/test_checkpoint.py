@@ -2,6 +2,7 @@
 as the Policy they were saved from (gam-small, 28 px, a tiny random HF T5)."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -69,6 +70,25 @@ def test_policy_directory_round_trip(setup):
     assert want.shape == (2, N, 4, 7) and np.ptp(want) > 0
     with pytest.raises(FileExistsError, match="overwrite"):
         save_policy(out, cfg, params, ACTION_STATS, t5=tmp / "t5")
+
+
+def test_policy_directory_records_the_render_size(setup):
+    """The camera side of the training frames (demonstrations rendered at 96 for an 84 px
+    model) travels with the policy: launch/evaluate.py renders at it and resizes."""
+    tmp, cfg, params, _, _ = setup
+    out = save_policy(
+        tmp / "rs" / "policy", cfg, params, ACTION_STATS, t5=tmp / "t5", tokenizer="bytes",
+        render_size=cfg.image_size + 4,
+    )  # fmt: skip
+    loaded = load_policy(out, num_envs=N)
+    assert loaded.render_size == cfg.image_size + 4
+    assert loaded.with_options(prev_action="executed").render_size == cfg.image_size + 4
+    same = save_policy(
+        tmp / "rs2" / "policy", cfg, params, ACTION_STATS, t5=tmp / "t5", tokenizer="bytes",
+        render_size=cfg.image_size,
+    )  # fmt: skip
+    assert "render_size" not in json.loads((same / "policy.json").read_text())
+    assert load_policy(same, num_envs=N).render_size is None
 
 
 def test_reference_checkpoint_loads_as_policy(setup):

@@ -63,6 +63,43 @@ def test_centre_crop_matches_the_training_pipelines_evaluation_crop():
     assert got.dtype == np.uint8 and got.shape == img.shape
 
 
+@pytest.mark.parametrize("crop_area", [1.0, 0.9])
+def test_frames_rendered_larger_are_formed_like_training_frames(crop_area):
+    """Cameras rendering at the demonstrations' side R, resized to the policy's S on the
+    device, give the frames the data pipeline makes of a demonstration frame of side R
+    (augment_np.prepare_rgb: crop, bicubic resize, uint8 rounding), 96 -> 84 as in
+    first-hour-gpu; a camera rendering at S directly has no downsampling filter."""
+    import io
+
+    from PIL import Image
+
+    from gam_jax.data.augment import AugmentConfig
+
+    def encode_png(x):  # lossless: the pipeline decodes exactly these pixels
+        buf = io.BytesIO()
+        Image.fromarray(x).save(buf, format="PNG")
+        return buf.getvalue()
+
+    R, S = 96, 84
+    rng = np.random.default_rng(1)
+    img = rng.integers(0, 256, (2, 2, R, R, 3), dtype=np.uint8)
+    got = np.asarray(protocol.policy_images(jnp.asarray(img), crop_area, size=S))
+    assert got.shape == (2, 2, S, S, 3) and got.dtype == np.uint8
+    aug = AugmentConfig(image_size=S, eval_crop_area=crop_area, eval_jpeg=False)
+    p = (np.sqrt(crop_area), 0.0, 0.0, True)  # view_params' side, centre crop (evaluation)
+    for n in range(2):
+        for v in range(2):
+            want, hw = augment_np.prepare_rgb(encode_png(img[n, v]), True, p, aug, False)
+            assert hw == (R, R)
+            diff = np.abs(got[n, v].astype(int) - want)
+            assert diff.max() <= 1 and (diff == 0).mean() > 0.99, (n, v, diff.max())
+    # The size of the frames themselves (no resize) is the identity without a crop.
+    same = protocol.policy_images(jnp.asarray(img), 1.0, size=R)
+    np.testing.assert_array_equal(np.asarray(same), img)
+    with pytest.raises(ValueError, match="EvalConfig.image_size"):
+        evaluator.EvalConfig(image_size=4)
+
+
 def test_flips_and_identity():
     img = np.arange(2 * 4 * 4 * 3, dtype=np.uint8).reshape(2, 4, 4, 3)
     f = lambda flip: np.asarray(protocol.policy_images(jnp.asarray(img), 1.0, flip))  # noqa: E731

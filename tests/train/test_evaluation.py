@@ -107,6 +107,27 @@ def test_final_sim_config_follows_the_run():
     assert sim_eval.batch_size(s, cfg.eval.num_envs) == 6
 
 
+def test_evaluations_render_at_the_demonstrations_side():
+    """first-hour-gpu trains at 84 px on demonstrations rendered at 96 and bicubically
+    resized by the pipeline: its evaluations render at 96 and resize to 84 the same way.
+    (A gam-tiny policy overfit on lift_can, 32 -> 28 px: teacher-forced action L1 0.144 on
+    frames rendered at 28, 0.093 on frames rendered at 32 and resized, 0.090 on the
+    pipeline's own frames of the same states.) The CPU demo renders and trains at 56 (no
+    resize); synthetic-data runs render at the model's side."""
+    gpu = C.get_config("first-hour-gpu")
+    assert (gpu.model.image_size, gpu.demos.image_size) == (84, 96)
+    assert C.demo_image_size(gpu) == evaluation.render_size(gpu) == 96
+    assert evaluation.final_sim_config(gpu).image_size == 84
+    assert evaluation.sim_config(gpu).image_size == 84
+    demo = C.get_config("demo")
+    assert evaluation.render_size(demo) == demo.model.image_size == 56
+    assert evaluation.final_sim_config(demo).image_size is None
+    synthetic = tiny.train_config("/tmp/x")
+    assert synthetic.source == "synthetic"
+    assert evaluation.render_size(synthetic) == synthetic.model.image_size
+    assert evaluation.sim_config(synthetic).image_size is None
+
+
 @pytest.mark.parametrize(
     "kw, match",
     [
