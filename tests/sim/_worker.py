@@ -117,6 +117,30 @@ def main(out: str, envs: int, size: int, episodes: int, robot: str) -> None:
                 res[f"demo_{ep.task}_action"] = ep.steps["action"]
                 res[f"demo_{ep.task}_proprio"] = ep.steps["proprio"]
     meta["demos"] = written
+    meta["timings"]["demos"] = time.time() - t0
+
+    # 7. The demonstrations' actions as a policy would hand them over (the dataset's
+    # units: metres / radians, gripper 1 = close / 0 = open, as the data registry maps
+    # the written +1 / -1), C per call, through the evaluator's chunk execution from the
+    # same scenes: the demonstrations' successes and lengths must come back.
+    C = 8
+    chunks = {t: res[f"demo_{t}_action"].copy() for t in names if f"demo_{t}_action" in res}
+    for a in chunks.values():
+        a[:, 6] = np.clip(a[:, 6], 0.0, 1.0)
+    calls = [0]
+
+    def replay(obs):
+        k, out = calls[0], np.zeros((N, C, 7), np.float32)
+        calls[0] += 1
+        for j in range(N):  # the spare worlds replay the last episode, as the plan pads
+            a = chunks[names[min(j, len(names) - 1)]]
+            out[j] = a[np.minimum(np.arange(k * C, k * C + C), len(a) - 1)]
+        return out
+
+    cfg = evaluator.EvalConfig(suite=",".join(names), episodes=1, seed=0, chunk=C)
+    pol = policies.FunctionPolicy(replay, units="physical", control=env.config.control)
+    r = evaluator.run(env, pol, cfg, progress=False)
+    res["replay_success"], res["replay_length"] = r["success"], r["length"]
     meta["timings"]["total"] = time.time() - t0
     np.savez_compressed(os.path.join(out, "results.npz"), **res)
     with open(os.path.join(out, "meta.json"), "w") as f:

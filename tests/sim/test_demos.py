@@ -17,6 +17,17 @@ def test_demo_actions_and_proprio(sim_run):
     assert np.abs(np.diff(p[:, :3], axis=0)).max() < 0.05
 
 
+def test_demo_actions_replayed_through_the_evaluator_succeed(sim_run):
+    """An oracle policy returning the demonstrations' own chunks (dataset units, gripper
+    1 / 0) from the same scene seeds, executed by the evaluator C = 8 at a time, succeeds
+    at the demonstrations' own step: what a policy is trained to output is what the
+    evaluator runs (action frame t..t+C-1, units, gripper convention, no action repeat)."""
+    res = sim_run["res"]
+    lengths = [len(res[f"demo_{t}_action"]) for t in ("lift_can", "close_drawer")]
+    assert res["replay_success"].tolist() == [True, True]
+    assert res["replay_length"].tolist() == lengths
+
+
 def test_demos_read_back_through_the_data_pipeline(sim_run, tmp_path):
     from gam_jax import batch as batch_layout
     from gam_jax.data import pipeline
