@@ -88,13 +88,39 @@ def write_policy(cfg: TrainConfig, state, step: int, stats: dict, language) -> P
 
 
 def render_size(cfg: TrainConfig) -> int:
-    """The camera side of the run's training frames before the pipeline resized them: its
-    demonstrations' (:func:`gam_jax.train.config.demo_image_size`) when it trains on data,
-    else (synthetic batches) the model's. Policy directories record it; the run's simulator
-    evaluations render at it and resize to the model's side as the pipeline did."""
+    """The camera side of the run's training frames before the pipeline resized them: for
+    a run on data, the side its episode records say they were written at (the simulator's
+    demonstrations written by :class:`gam_jax.data.sim_records.SimRecordWriter`, grain
+    backend), else its demonstrations' (:func:`gam_jax.train.config.demo_image_size`,
+    what ``launch/pretrain.py`` writes); for synthetic batches the model's. Policy
+    directories record it; the run's simulator evaluations render at it and resize to the
+    model's side as the pipeline did."""
     from gam_jax.train.config import demo_image_size
 
-    return demo_image_size(cfg) if cfg.source == "rlds" else cfg.model.image_size
+    if cfg.source != "rlds":
+        return cfg.model.image_size
+    recorded = _recorded_image_size(cfg)
+    return recorded if recorded is not None else demo_image_size(cfg)
+
+
+def _recorded_image_size(cfg: TrainConfig) -> int | None:
+    """``source.image_size`` of the evaluation dataset's episode records, if it has one."""
+    if cfg.data.backend != "grain":
+        return None
+    from gam_jax.data import episode_record as er
+    from gam_jax.data.errors import DataError
+
+    specs = {s.name: s for s in cfg.data.mixture.specs()}
+    name = cfg.eval_dataset or next(iter(specs))
+    spec = specs.get(name)
+    if spec is None:
+        return None
+    try:
+        path = Path(spec.path) if spec.path else er.dataset_dir(cfg.data.data_dir, name)
+        size = er.Info.read(path).source.get("image_size")
+    except (DataError, OSError, ValueError):
+        return None
+    return int(size) if isinstance(size, int) and size > 0 else None
 
 
 def is_complete(directory: Path) -> bool:

@@ -128,6 +128,30 @@ def test_evaluations_render_at_the_demonstrations_side():
     assert evaluation.sim_config(synthetic).image_size is None
 
 
+def test_render_size_is_the_recorded_side_of_the_episode_records(tmp_path):
+    """Episode records written by the simulator say their camera side (gam_episodes.json,
+    source.image_size): a run on them evaluates at that side, whatever ``demos`` says."""
+    import dataclasses
+
+    from gam_jax.data.sim_records import SimRecordWriter
+    from gam_jax.train import policies
+
+    T, R = 3, 24
+    rng = np.random.default_rng(0)
+    steps = {
+        "image_external": rng.integers(0, 256, (T, R, R, 3), dtype=np.uint8),
+        "image_wrist": rng.integers(0, 256, (T, R, R, 3), dtype=np.uint8),
+        "proprio": rng.normal(size=(T, 7)).astype(np.float32),
+        "action": rng.normal(size=(T, 7)).astype(np.float32),
+    }
+    with SimRecordWriter(tmp_path, "gam_sim", image_size=R) as w:
+        w.add_episode("episode_0000000", steps, language="pick up the yellow can")
+    gpu = C.get_config("first-hour-gpu")
+    run = gpu.replace(data=dataclasses.replace(gpu.data, data_dir=str(tmp_path)))
+    assert policies.render_size(run) == evaluation.render_size(run) == R
+    assert evaluation.final_sim_config(run).image_size == 84
+
+
 @pytest.mark.parametrize(
     "kw, match",
     [
