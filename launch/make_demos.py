@@ -146,8 +146,11 @@ def main(args: Args) -> int:
             bar.set_postfix(episodes=f"{i + 1}/{len(plan)}", success=f"{rate:.3f}")
         bar.close()
         out_dir = writers[0].dir
+    from gam_jax.sim.state import PROPRIO_ROTATION
+
     summary = {
         "args": dataclasses.asdict(args),
+        "proprio_rotation": PROPRIO_ROTATION,
         "expert_success": {n: wins[n] / max(1, attempts[n]) for n in names},
         "attempts": attempts,
         "written": wins,

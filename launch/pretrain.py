@@ -133,12 +133,34 @@ def demo_command(cfg, root: Path) -> list[str]:
     return cmd
 
 
+def check_demo_convention(root: Path) -> None:
+    """Refuses demonstrations whose ``make_demos.json`` records another proprio rotation
+    convention than the simulator's (``gam_jax.sim.state.PROPRIO_ROTATION``; none recorded =
+    the [0, pi] axis-angle of before 2026-12-23): trained on them, a policy would see other
+    proprio in its evaluation."""
+    from gam_jax.sim.state import PROPRIO_ROTATION
+    from gam_jax.utils.cli import UserError
+    from gam_jax.utils.files import read_json
+
+    for f in sorted(root.glob("gam_sim/*/make_demos.json")):
+        got = read_json(f).get("proprio_rotation", "axis_angle (before 2026-12-23)")
+        if got != PROPRIO_ROTATION:
+            raise UserError(
+                f"{f}: these demonstrations carry proprio rotations as {got!r}, the simulator now "
+                f"gives {PROPRIO_ROTATION!r} (docs/sim.md, proprio): delete {f.parent.parent} "
+                "and run again to rewrite them"
+            )
+
+
 def ensure_demo_data(cfg) -> bool:
     """Writes the simulator's expert demonstrations if the demo dataset is missing;
     whether it wrote them."""
     names = [s.name for s in cfg.data.mixture.specs()]
     root = Path(cfg.data.data_dir).expanduser()
-    if names != ["gam_sim"] or not demo_data_missing(cfg, root):
+    if names != ["gam_sim"]:
+        return False
+    if not demo_data_missing(cfg, root):
+        check_demo_convention(root)
         return False
     cmd = demo_command(cfg, root)
     kind = "episode records" if cfg.data.backend == "grain" else "RLDS"

@@ -113,6 +113,26 @@ def quat_to_axis_angle(q: jnp.ndarray) -> jnp.ndarray:
     return vec * scale
 
 
+def mat_to_rotvec_down(R: jnp.ndarray) -> jnp.ndarray:
+    """(..., 3, 3) -> (..., 3) rotation vectors continuous around a gripper pointing down.
+
+    :func:`mat_to_axis_angle` keeps the angle in [0, pi], so at a half turn (the Panda's
+    hand pointing down is about pi about world x) the axis flips sign whenever the angle
+    crosses pi: the proprio's x component jumped between +pi and -pi 6-9 times in one
+    lift_can demonstration. Here the quaternion's sign is chosen by its x component
+    instead of w (angle in [0, 2 pi)), so every pose of a downward gripper with a yaw in
+    (-pi, pi) and a small tilt maps continuously, and ``axis_angle_to_mat`` of the result
+    is still R.
+    """
+    q = mat_to_quat(R)
+    q = jnp.where(q[..., 1:2] < 0, -q, q)
+    vec = q[..., 1:]
+    s = jnp.linalg.norm(vec, axis=-1, keepdims=True)
+    angle = 2 * jnp.arctan2(s, q[..., :1])
+    scale = jnp.where(s < 1e-7, 2.0, angle / jnp.maximum(s, 1e-12))
+    return vec * scale
+
+
 def yaw_of(R: jnp.ndarray) -> jnp.ndarray:
     """(..., 3, 3) -> (...) heading of the body x axis about world z."""
     return jnp.arctan2(R[..., 1, 0], R[..., 0, 0])

@@ -97,10 +97,19 @@ def privileged(ix: Indices, d, task: jnp.ndarray) -> Privileged:
     )
 
 
+# Recorded in make_demos.json: demonstrations of another convention do not match what the
+# simulator gives a policy now (launch/pretrain.py refuses to train on them).
+PROPRIO_ROTATION = "rotvec_down"
+
+
 def proprio(p: Privileged) -> jnp.ndarray:
-    """(7,) float32 [eef pos 3, eef axis-angle 3, gripper width 1] (the data layout)."""
+    """(7,) float32 [eef pos 3, eef rotation vector 3, gripper width 1] (the data layout).
+
+    The rotation vector is :func:`rotations.mat_to_rotvec_down`: continuous for the
+    downward poses of these tasks, where the [0, pi] axis-angle flips sign at every
+    crossing of the half turn (a jump a policy would have to learn to ignore)."""
     return jnp.concatenate(
-        [p.eef_pos, rotations.mat_to_axis_angle(p.eef_mat), p.width[None]]
+        [p.eef_pos, rotations.mat_to_rotvec_down(p.eef_mat), p.width[None]]
     ).astype(jnp.float32)
 
 

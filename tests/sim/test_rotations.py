@@ -32,3 +32,20 @@ def test_small_and_half_turn_angles():
     out = R.mat_to_axis_angle(R.axis_angle_to_mat(half))
     assert abs(abs(float(out[2])) - np.pi) < 1e-5
     assert float(R.yaw_of(R.rot_z(jnp.asarray(0.7)))) == pytest.approx(0.7, abs=1e-6)
+
+
+def test_rotvec_down_is_continuous_where_axis_angle_flips():
+    # A downward gripper (pi about x) swept in yaw and rocked in tilt through the half turn.
+    t = np.linspace(0, 1, 400)
+    yaw, tilt = 1.2 * np.sin(2 * np.pi * t), 0.05 * np.sin(14 * np.pi * t)
+    down = R.axis_angle_to_mat(jnp.asarray([np.pi, 0.0, 0.0]))
+    mats = jnp.stack(
+        [
+            R.rot_z(jnp.asarray(y)) @ R.axis_angle_to_mat(jnp.asarray([0.0, a, 0.0])) @ down
+            for y, a in zip(yaw, tilt, strict=True)
+        ]
+    )
+    old, new = np.asarray(R.mat_to_axis_angle(mats)), np.asarray(R.mat_to_rotvec_down(mats))
+    assert np.abs(np.diff(old, axis=0)).max() > 3.0  # the flips this replaces
+    assert np.abs(np.diff(new, axis=0)).max() < 0.1
+    np.testing.assert_allclose(R.axis_angle_to_mat(jnp.asarray(new)), mats, atol=1e-5)

@@ -40,7 +40,8 @@ def test_observation_layout(res):
     np.testing.assert_allclose(
         res["obs_proprio"][:, :3], np.tile([0.45, 0, 0.22], (N, 1)), atol=2e-3
     )
-    np.testing.assert_allclose(np.abs(res["obs_proprio"][:, 3]), np.pi, atol=1e-2)
+    # +pi, not -pi: the rotation vector has no sign flip at the half turn (state.proprio)
+    np.testing.assert_allclose(res["obs_proprio"][:, 3], np.pi, atol=1e-2)
     np.testing.assert_allclose(res["obs_proprio"][:, 6], 0.08, atol=1e-3)
     for a in (0, 1):  # both cameras see several objects' colours across the batch
         assert res["obs_images"][:, a].std() > 10

@@ -52,3 +52,13 @@ def test_an_rlds_set_in_the_way_of_grain_is_named(tmp_path):
     assert not pretrain.demo_data_missing(get_config("demo"), tmp_path)  # tfds reads it
     with pytest.raises(UserError, match=r"holds an RLDS dataset.*--data.data-dir"):
         pretrain.demo_data_missing(get_config("first-hour-gpu"), tmp_path)
+
+
+def test_demonstrations_of_the_old_proprio_convention_are_refused(tmp_path):
+    d = tmp_path / "gam_sim" / "1.0.0"
+    d.mkdir(parents=True)
+    (d / "make_demos.json").write_text('{"expert_success": {}}')  # written before the change
+    with pytest.raises(UserError, match="proprio rotations as 'axis_angle"):
+        pretrain.check_demo_convention(tmp_path)
+    (d / "make_demos.json").write_text('{"proprio_rotation": "rotvec_down"}')
+    pretrain.check_demo_convention(tmp_path)  # the current convention passes
