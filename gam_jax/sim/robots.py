@@ -4,9 +4,11 @@ Both variants end up with the same control interface: seven joint-position actua
 (the differential-IK controller writes joint targets), a gripper driven by finger
 position targets, gravity compensation on every robot body, an ``eef`` site between the
 fingertips whose frame is z = approach direction, y = finger closing axis, and a
-``wrist`` camera on the hand. Only the hand and fingers collide: the arm links never
-touch the tabletop workspace in these tasks and mesh-mesh arm contacts would dominate
-the collision cost of every world.
+``wrist`` camera on the hand. The hand and fingertip pads collide with everything in the
+scene; the arm links (``link0`` .. ``link7``) collide with the table, objects and fixtures
+through capsules fitted to their collision meshes (:func:`fit_link_capsules`), never with
+each other or the hand. No mesh geom collides: mesh contacts would add convex-collision
+kernels to every world and minutes of kernel compilation.
 
 * ``robosuite`` (default): robosuite 1.5.2's Panda (``robots/panda/robot.xml``) and
   gripper (``grippers/panda_gripper.xml``), the meshes LIBERO and MimicGen were
@@ -37,8 +39,20 @@ WRIST_OFFSET = 0.05  # wrist camera off the gripper axis, metres
 WRIST_TILT_DEG = 12.0
 WRIST_FOVY = 75.0
 
-# Contact bits: robot hand/fingers collide with bit 0 (table, objects, fixtures).
+# Contact bits. The hand and fingers collide with bit 0 (contype = conaffinity = COLLIDE);
+# the arm link capsules have contype ARM_COLLIDE and conaffinity 0, so they touch only
+# geoms whose conaffinity has ARM_COLLIDE: the table, objects and fixtures
+# (ENV_CONAFFINITY, set by gam_jax.sim.scene), not each other nor the hand.
 COLLIDE = 1
+ARM_COLLIDE = 2
+ENV_CONAFFINITY = COLLIDE | ARM_COLLIDE
+ARM_BODIES = tuple(f"link{i}" for i in range(8))
+# Whether robots.load gives the arm links collision capsules (its default; the timing
+# measurements and tests flip it for the without-arm-collisions baseline).
+ARM_COLLISION = True
+# A link gets two capsules when they enclose its collision mesh in at most this fraction
+# of the volume of the best single capsule (the L-shaped links 1-6), else one.
+TWO_CAPSULE_VOLUME = 0.8
 GRIPPER_PREFIX = "gripper0_"  # as robosuite names its first gripper
 PAD_SOLREF = [0.01, 1.0]
 PAD_SOLIMP = [0.99, 0.995, 0.01, 0.5, 2.0]
@@ -165,8 +179,13 @@ def _menagerie(path: str | None) -> RobotSpec:
     )
 
 
-def load(robot: str = "robosuite", menagerie_path: str | None = None) -> RobotSpec:
-    """The Panda spec of ``robot`` (one of :data:`gam_jax.sim.assets.ROBOTS`)."""
+def load(
+    robot: str = "robosuite", menagerie_path: str | None = None, arm_collision: bool | None = None
+) -> RobotSpec:
+    """The Panda spec of ``robot`` (one of :data:`gam_jax.sim.assets.ROBOTS`).
+
+    arm_collision: give the arm links collision capsules (default :data:`ARM_COLLISION`).
+    """
     if robot == "robosuite":
         r = _robosuite()
     elif robot == "menagerie":
@@ -183,8 +202,95 @@ def load(robot: str = "robosuite", menagerie_path: str | None = None) -> RobotSp
             bodyname1=GRIPPER_PREFIX + "finger_joint1_tip",
             bodyname2=GRIPPER_PREFIX + "finger_joint2_tip",
         )
+    if ARM_COLLISION if arm_collision is None else arm_collision:
+        _add_link_capsules(r)
     _add_eef_site_and_wrist_camera(r)
     return r
+
+
+def _covering_capsule(p: np.ndarray, axis: np.ndarray):
+    """The capsule along ``axis`` that encloses the points ``p`` (n, 3): its axis line
+    passes through the (approximate, Badoiu-Clarkson) minimal enclosing circle centre of
+    the points projected across ``axis``; the radius is that circle's, and the segment is
+    as short as still encloses every point. Returns (from, to, radius, volume)."""
+    axis = axis / np.linalg.norm(axis)
+    t = p @ axis
+    q = p - np.outer(t, axis)
+    c = q.mean(0)
+    for k in range(1, 300):
+        far = q[np.argmax(np.linalg.norm(q - c, axis=1))]
+        c = c + (far - c) / (k + 1)
+    rad = np.linalg.norm(q - c, axis=1)
+    r = float(rad.max())
+    slack = np.sqrt(np.maximum(r * r - rad * rad, 0.0))
+    t0, t1 = float(np.min(t + slack)), float(np.max(t - slack))
+    if t0 > t1:
+        t0 = t1 = 0.5 * (t0 + t1)
+    vol = np.pi * r * r * (t1 - t0) + 4.0 / 3.0 * np.pi * r**3
+    return c + t0 * axis, c + t1 * axis, r, vol
+
+
+def _best_capsule(p: np.ndarray):
+    """The smallest enclosing capsule of ``p`` along the body axes or the principal axis."""
+    _, _, vt = np.linalg.svd(p - p.mean(0), full_matrices=False)
+    return min((_covering_capsule(p, a) for a in (*np.eye(3), vt[0])), key=lambda x: x[3])
+
+
+def _two_means(p: np.ndarray) -> np.ndarray:
+    """Labels (0/1) of a deterministic 2-means split, seeded at two far-apart points."""
+    i = int(np.argmax(np.linalg.norm(p - p.mean(0), axis=1)))
+    j = int(np.argmax(np.linalg.norm(p - p[i], axis=1)))
+    c = np.stack([p[i], p[j]])
+    for _ in range(50):
+        lab = np.argmin(np.linalg.norm(p[:, None] - c[None], axis=2), axis=1)
+        c = np.stack([p[lab == k].mean(0) for k in range(2)])
+    return lab
+
+
+def fit_link_capsules(m: mujoco.MjModel, body: str) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """Capsules (from, to, radius in the body frame) that enclose every vertex of
+    ``body`` 's collision meshes (its mesh geoms in group 3): one, or two over a 2-means
+    split of the vertices when that halves the enclosed volume enough
+    (:data:`TWO_CAPSULE_VOLUME`). Enclosing, like the hand's box: a little larger than the
+    mesh, never smaller."""
+    b = m.body(body).id
+    pts = []
+    for g in range(m.ngeom):
+        if m.geom_bodyid[g] != b or m.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:
+            continue
+        if m.geom_group[g] != 3:
+            continue
+        mesh = m.geom_dataid[g]
+        adr, n = m.mesh_vertadr[mesh], m.mesh_vertnum[mesh]
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, m.geom_quat[g])
+        pts.append(m.mesh_vert[adr : adr + n] @ rot.reshape(3, 3).T + m.geom_pos[g])
+    if not pts:
+        raise ValueError(f"body {body!r} has no collision mesh (mesh geom in group 3)")
+    p = np.concatenate(pts).astype(np.float64)
+    one = _best_capsule(p)
+    lab = _two_means(p)
+    two = [_best_capsule(p[lab == k]) for k in range(2)]
+    caps = two if sum(c[3] for c in two) <= TWO_CAPSULE_VOLUME * one[3] else [one]
+    return [(a, z, r) for a, z, r, _ in caps]
+
+
+def _add_link_capsules(r: RobotSpec) -> None:
+    """Adds the enclosing capsules of every arm link as collision geoms (group 3) that
+    touch the table, objects and fixtures only (contype ARM_COLLIDE, conaffinity 0)."""
+    m = r.spec.compile()
+    for body in ARM_BODIES:
+        for k, (a, z, rad) in enumerate(fit_link_capsules(m, body)):
+            r.spec.body(body).add_geom(
+                name=f"{body}_capsule{k}",
+                type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                fromto=[*a, *z],
+                size=[rad, 0.0, 0.0],
+                group=3,
+                contype=ARM_COLLIDE,
+                conaffinity=0,
+                mass=0.0,  # density from the link's explicit inertial: none added
+            )
 
 
 def _add_eef_site_and_wrist_camera(r: RobotSpec) -> None:

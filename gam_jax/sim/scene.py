@@ -253,7 +253,9 @@ def _add_box(body, name, half, pos, material=None, rgba=None, collide=True, grou
         g.material = material
     if rgba is not None:
         g.rgba = rgba
-    if not collide:
+    if collide:
+        g.contype, g.conaffinity = robots.COLLIDE, robots.ENV_CONAFFINITY
+    else:
         g.contype, g.conaffinity = 0, 0
     return g
 
@@ -268,6 +270,8 @@ def _build_fixtures(spec: mujoco.MjSpec) -> None:
         pos=[0, 0, PLATE_HALF_H],
         rgba=[0.95, 0.95, 0.92, 1],
         group=2,
+        contype=robots.COLLIDE,
+        conaffinity=robots.ENV_CONAFFINITY,
     )
     basket = wb.add_body(name="basket", mocap=True, pos=[0.6, 0.0, 0])
     t, h, w = BASKET_WALL_T, BASKET_WALL_H, BASKET_INNER
@@ -343,6 +347,8 @@ def _build_objects(spec: mujoco.MjSpec) -> None:
             friction=[1.0, 0.01, 0.001],
             condim=4,  # torsional friction keeps grasped objects from spinning
             group=2,
+            contype=robots.COLLIDE,
+            conaffinity=robots.ENV_CONAFFINITY,  # the arm link capsules touch these too
         )
 
 
