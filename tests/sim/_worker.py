@@ -21,6 +21,7 @@ def main(out: str, envs: int, size: int, episodes: int, robot: str) -> None:
     import jax
     import jax.numpy as jnp
     import numpy as np
+    from mujoco import mjx
 
     from gam_jax.sim import demos, evaluator, perturb, policies, tasks
     from gam_jax.sim.env import BatchedEnv, EnvConfig, SceneConfig, episode_keys
@@ -98,6 +99,34 @@ def main(out: str, envs: int, size: int, episodes: int, robot: str) -> None:
     s = env.step(s, jnp.zeros((N, 7)))
     res["nan_t"] = np.asarray(s.t)
     meta["buffers"] = env.buffer_use(s)
+
+    # 5b. The arm link capsules collide in MJX-Warp: the joint targets of test_scene.py's
+    # ARM_PUSH drive link 6 into the table (8-9 cm deep without the capsules).
+    push = {0: -1.2, 1: 1.6, 3: -1.0, 5: 0.3}  # = tests/sim/test_scene.py ARM_PUSH
+    sc, m = env.scene, env.scene.model
+    s = env.reset(keys, all_tasks, none, zero)
+    start = s.data.ctrl[:, sc.arm_ctrl]
+    end = start
+    for j, v in push.items():
+        end = end.at[:, j].set(v)
+
+    def push_run(d):
+        def body(d, k):
+            a = jnp.minimum(1.0, k / 300.0)
+            d = d.replace(ctrl=d.ctrl.at[:, sc.arm_ctrl].set((1 - a) * start + a * end))
+            return jax.vmap(lambda d: mjx.step(env.mx, d))(d), None
+
+        d, _ = jax.lax.scan(body, d, jnp.arange(600, dtype=jnp.float32))
+        return jax.vmap(lambda d: mjx.kinematics(env.mx, d))(d)
+
+    d = jax.jit(push_run)(s.data)
+    caps = [g for g in range(m.ngeom) if m.geom(g).name.startswith("link6_capsule")]
+    gpos, gmat = np.asarray(d.geom_xpos)[:, caps], np.asarray(d.geom_xmat)[:, caps]
+    gmat = gmat.reshape(N, len(caps), 3, 3)
+    half, rad = m.geom_size[caps, 1], m.geom_size[caps, 0]
+    tip_z = np.abs(gmat[..., 2, 2]) * half  # z reach of each segment's ends from its centre
+    res["push_link6_low"] = (gpos[..., 2] - tip_z - rad).min(axis=1)
+    res["push_hand_z"] = np.asarray(d.xpos)[:, m.body(sc.robot.hand_body).id, 2]
     meta["timings"]["checks"] = time.time() - t0
 
     # 6. Demonstrations through the RLDS writer (read back by the test process).

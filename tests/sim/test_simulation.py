@@ -128,3 +128,10 @@ def test_contact_and_constraint_buffers_have_headroom(sim_run):
     b = sim_run["meta"]["buffers"]
     assert b["contacts"] < 0.6 * b["contacts_capacity"]
     assert b["constraints"] < 0.6 * b["constraints_capacity"]
+
+
+def test_arm_links_stop_on_the_table_in_mjx(res):
+    """MJX-Warp: the push that sinks link 6 8-9 cm into the table without the arm capsules
+    leaves it resting on the table (or a fixture) in every world, the hand clear."""
+    assert (res["push_link6_low"] > -0.002).all(), res["push_link6_low"]
+    assert (res["push_hand_z"] > 0.1).all(), res["push_hand_z"]
