@@ -46,6 +46,9 @@ def records(tmp_path_factory):
     return root
 
 
+# Slow (42 s here): the end-to-end run; the default suite keeps its two halves, the workers'
+# immunity (tests/data/test_grain_workers.py) and the trainer's fallback (below).
+@pytest.mark.slow
 def test_sigterm_to_the_group_saves(tmp_path, records, t5_dir):
     data = {
         "mixture": {"datasets": ["gam_sim"], "gam_sim_weight": 1.0},
