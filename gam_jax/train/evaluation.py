@@ -58,20 +58,13 @@ import numpy as np
 
 from gam_jax.sim import evaluator as sim_eval
 from gam_jax.train.config import TrainConfig
-from gam_jax.train.policies import host_params, norm_stats
-from gam_jax.train.policies import render_size as policies_render_size
+
+# render_size: the camera side of the run's evaluations, its demonstrations' (the policy
+# gets the frames resized to the model's side, as the pipeline resized them into training
+# frames).
+from gam_jax.train.policies import host_params, norm_stats, render_size
 
 PREFIX = "eval/"
-
-
-def render_size(cfg: TrainConfig) -> int:
-    """The camera side of the run's simulator evaluations
-    (:func:`gam_jax.train.policies.render_size`: its demonstrations' side when it trains on
-    data). The policy gets the frames resized to the model's side (``EvalConfig.image_size``):
-    rendering at the model's side directly gives sharper, aliased frames than the
-    pipeline's bicubic downsampling of the demonstrations, which a policy trained on the
-    latter does not read the same way."""
-    return policies_render_size(cfg)
 
 
 def _policy_size(cfg: TrainConfig) -> int | None:
