@@ -101,10 +101,14 @@ def mat_to_quat(R: jnp.ndarray) -> jnp.ndarray:
     return jnp.where(q[..., :1] < 0, -q, q)
 
 
-def quat_to_axis_angle(q: jnp.ndarray) -> jnp.ndarray:
-    """(..., 4) unit quaternions -> (..., 3) rotation vectors, angle in [0, pi]."""
+def quat_to_axis_angle(q: jnp.ndarray, hemisphere: int = 0) -> jnp.ndarray:
+    """(..., 4) unit quaternions (w, x, y, z) -> (..., 3) rotation vectors.
+
+    ``hemisphere``: the component made >= 0 to pick one of q, -q: 0 (w) gives angles in
+    [0, pi]; another gives angles in [0, 2 pi), continuous where w changes sign
+    (:func:`mat_to_rotvec_down`)."""
     q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
-    q = jnp.where(q[..., :1] < 0, -q, q)
+    q = jnp.where(q[..., hemisphere : hemisphere + 1] < 0, -q, q)
     vec = q[..., 1:]
     s = jnp.linalg.norm(vec, axis=-1, keepdims=True)
     angle = 2 * jnp.arctan2(s, q[..., :1])
@@ -124,13 +128,7 @@ def mat_to_rotvec_down(R: jnp.ndarray) -> jnp.ndarray:
     (-pi, pi) and a small tilt maps continuously, and ``axis_angle_to_mat`` of the result
     is still R.
     """
-    q = mat_to_quat(R)
-    q = jnp.where(q[..., 1:2] < 0, -q, q)
-    vec = q[..., 1:]
-    s = jnp.linalg.norm(vec, axis=-1, keepdims=True)
-    angle = 2 * jnp.arctan2(s, q[..., :1])
-    scale = jnp.where(s < 1e-7, 2.0, angle / jnp.maximum(s, 1e-12))
-    return vec * scale
+    return quat_to_axis_angle(mat_to_quat(R), hemisphere=1)
 
 
 def yaw_of(R: jnp.ndarray) -> jnp.ndarray:
