@@ -110,6 +110,9 @@ timeout -s TERM -k 30 "$PRETRAIN_S" $PY launch/pretrain.py --preset "$PRESET" \
   --workdir "$WORK" --data.data-dir "$DATA" $LOSS_ARGS $LOG_ARGS \
   ${FIRST_HOUR_ARGS:-} 2>&1 | grep --line-buffered -v "^W[0-9]\{4\}\|^I[0-9]\{4\}" | tee "$OUT/pretrain_$VARIANT.log"
 say "pretrain.py exited ${PIPESTATUS[0]} (124: stopped by the budget)"
+# Records now (success null if there was no final evaluation), rewritten after the
+# evaluation below: a call cut during that evaluation still returns the training's record.
+$PY -m bench.first_hour "$WORK" --variant "$VARIANT" --out "$OUT/first_hour_$VARIANT.json" >/dev/null 2>&1
 if [ ! -f "$WORK/eval/report.json" ]; then
   # Training was cut short (SIGTERM: the trainer saved a policy directory) or failed: evaluate
   # the newest policy directory with what time is left, the same settings as the final one.
@@ -138,10 +141,15 @@ say "records"
 # Writes records also without an evaluation (success_rate null, "missing" says why).
 $PY -m bench.first_hour "$WORK" --variant "$VARIANT" --out "$OUT/first_hour_$VARIANT.json" || exit 4
 if [ "${CACHES:-1}" = 1 ] && [ "$WARP_CACHE_PATH" = /tmp/warp_cache ]; then
-  # One file (the call returns 8 at most, 16 MB each): Warp's kernels and XLA's executables.
-  (cd /tmp && tar -cf - warp_cache gam_jax_xla_cache 2>/dev/null | xz -3 -T4 > "$OUT/caches.tar.xz")
-  SZ=$(stat -c %s "$OUT/caches.tar.xz" 2>/dev/null || echo 0)
-  if [ "$SZ" -gt 16000000 ]; then say "caches.tar.xz is $SZ bytes, over 16 MB: not returned"; rm -f "$OUT/caches.tar.xz"
-  else say "compile caches returned: caches.tar.xz, $SZ bytes (carry it back in .whlcache/)"; fi
+  # One file (the call returns 8 at most, 16 MB each): Warp's kernels and XLA's executables,
+  # else Warp's alone (the larger saving: ~230 s of the first call; the CPU rehearsal's XLA
+  # cache alone was 53 MB).
+  for dirs in "warp_cache gam_jax_xla_cache" "warp_cache"; do
+    # shellcheck disable=SC2086  # the list splits on purpose
+    (cd /tmp && tar -cf - $dirs 2>/dev/null | xz -3 -T4 > "$OUT/caches.tar.xz")
+    SZ=$(stat -c %s "$OUT/caches.tar.xz" 2>/dev/null || echo 0)
+    if [ "$SZ" -le 16000000 ]; then say "compile caches returned ($dirs): caches.tar.xz, $SZ bytes (carry it back in .whlcache/)"; break; fi
+    say "caches.tar.xz of $dirs is $SZ bytes, over 16 MB: not returned"; rm -f "$OUT/caches.tar.xz"
+  done
 fi
 say "done"
