@@ -32,7 +32,8 @@
 # script's start after which pretrain.py gets SIGTERM: 480; the trainer then saves a policy
 # directory), EVAL_RESERVE_S (seconds kept for evaluating that policy when training was cut
 # short: 90; together inside a 600 s call), WORKROOT (/tmp/first_hour), FRESH_DATA (1: new
-# demonstrations per variant), FIRST_HOUR_ARGS (more pretrain.py flags). Each stage line
+# demonstrations per variant), FIRST_HOUR_ARGS (more pretrain.py flags), XLA_CACHE_MIN_S (5: the
+# shortest compile XLA's persistent cache keeps), CACHES (1: keep and return the caches). Each stage line
 # carries the seconds since the script started ("== [ 123 s] ..."), pretrain.py's own lines
 # the seconds since it started ("[   45 s] ..."). CPU rehearsal at tiny scale with TensorFlow
 # hidden from every process (bench/no_tensorflow; 359 s on 2 loaded cores; bench/NOTES.md,
@@ -92,7 +93,9 @@ PY
 # $OUT/caches.tar.xz, which a later call carries back in .whlcache/ (CACHES=0: neither).
 export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warp_cache}
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/gam_jax_xla_cache}
-export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
+# Only compiles of >= 5 s are kept (the train step, the policy's and the simulator's steps):
+# the cache must fit the 16 MB a returned file may be (XLA_CACHE_MIN_S to change).
+export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=${XLA_CACHE_MIN_S:-5}
 if [ "${CACHES:-1}" = 1 ] && [ -f .whlcache/caches.tar.xz ] && [ ! -d "$WARP_CACHE_PATH" ]; then
   tar -xJf .whlcache/caches.tar.xz -C /tmp && say "compile caches from .whlcache: $(du -sh /tmp/warp_cache /tmp/gam_jax_xla_cache 2>/dev/null | tr '\n\t' '  ')"
 fi
