@@ -23,6 +23,8 @@ import argparse
 import json
 from pathlib import Path
 
+from gam_jax.policy.checkpoint import step_of_dir
+
 
 def _read(path: Path, missing: list[str]) -> dict | None:
     """The JSON object at ``path``, or None (its name appended to ``missing``)."""
@@ -31,12 +33,6 @@ def _read(path: Path, missing: list[str]) -> dict | None:
     except FileNotFoundError:
         missing.append(str(path))
         return None
-
-
-def _policy_step(checkpoint: str | None) -> int | None:
-    """N of a ``.../policy_N`` directory, else None."""
-    tail = Path(checkpoint).name.rpartition("_")[2] if checkpoint else ""
-    return int(tail) if tail.isdigit() else None
 
 
 def planned_suites(cfg: dict) -> list[tuple[str, int]]:
@@ -70,7 +66,8 @@ def records(run: Path, variant: str, env: dict) -> list[dict]:
     # writes no summary.json, so the one there can be an earlier call's (seen on the GPU:
     # a resumed run trained 1 -> 1000 and died, the summary still said step 1): then the
     # policy's step wins and ``stopped`` says that the end is not known.
-    policy_step = _policy_step((ev or {}).get("checkpoint"))
+    checkpoint = (ev or {}).get("checkpoint")
+    policy_step = step_of_dir(checkpoint) if checkpoint else None
     steps, stopped = summary.get("step"), summary.get("stopped")
     stale = policy_step is not None and (steps is None or steps < policy_step)
     if stale:

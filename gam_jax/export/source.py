@@ -13,7 +13,6 @@
 from __future__ import annotations
 
 import dataclasses
-import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -23,10 +22,9 @@ import numpy as np
 from gam_jax.models.gam import GAMConfig
 from gam_jax.policy import NormStats
 from gam_jax.policy.checkpoint import FORMAT as POLICY_FORMAT
-from gam_jax.policy.checkpoint import PARAMS_FILE, REFERENCE_SUFFIXES, SPEC_FILE
+from gam_jax.policy.checkpoint import PARAMS_FILE, REFERENCE_SUFFIXES, SPEC_FILE, step_of_dir
 from gam_jax.utils.config import from_dict
 
-POLICY_STEP_DIR = re.compile(r"^policy_(\d+)$")
 # student_da3 entries of a reference checkpoint that gam_jax neither models nor derives.
 STAGE1_EXTRAS = (
     "action_token",
@@ -86,9 +84,9 @@ def resolve(path: str | Path) -> Path:
         return path
     steps = []
     for child in path.iterdir():
-        m = POLICY_STEP_DIR.match(child.name)
-        if m and (child / SPEC_FILE).is_file() and (child / PARAMS_FILE).is_file():
-            steps.append((int(m.group(1)), child))
+        step = step_of_dir(child)
+        if step is not None and (child / SPEC_FILE).is_file() and (child / PARAMS_FILE).is_file():
+            steps.append((step, child))
     if not steps:
         raise FileNotFoundError(
             f"{path}: neither a policy directory ({SPEC_FILE}) nor a run directory with "
@@ -100,8 +98,7 @@ def resolve(path: str | Path) -> Path:
 def _step_of(directory: Path, spec: Mapping[str, Any]) -> int | None:
     if spec.get("step") is not None:
         return int(spec["step"])
-    m = POLICY_STEP_DIR.match(directory.name)
-    return int(m.group(1)) if m else None
+    return step_of_dir(directory)
 
 
 def _read_policy(directory: Path) -> Checkpoint:

@@ -48,6 +48,20 @@ PARAMS_FILE = "params.safetensors"
 BUNDLED_T5 = "t5"
 TOKENIZERS = ("hf", "bytes")
 REFERENCE_SUFFIXES = (".pt", ".pth", ".ckpt", ".bin")
+# A training run's policy directories are WORKDIR/policy_<step> (the trainer writes them,
+# the evaluators and the exporter find the newest by this name).
+STEP_DIR_PREFIX = "policy_"
+
+
+def step_dir_name(step: int) -> str:
+    """``policy_<step>``: the name of a run's policy directory at ``step``."""
+    return f"{STEP_DIR_PREFIX}{int(step)}"
+
+
+def step_of_dir(name: str | Path) -> int | None:
+    """The step of a ``.../policy_<step>`` name or path, else None."""
+    head, _, tail = Path(name).name.partition(STEP_DIR_PREFIX)
+    return int(tail) if not head and tail.isdigit() else None
 
 
 def save_policy(

@@ -20,10 +20,10 @@ import jax
 import numpy as np
 
 from gam_jax.models.da3.scan import unstack_blocks
+from gam_jax.policy.checkpoint import STEP_DIR_PREFIX as PREFIX
+from gam_jax.policy.checkpoint import step_dir_name, step_of_dir
 from gam_jax.train import state as state_lib
 from gam_jax.train.config import TrainConfig
-
-PREFIX = "policy_"
 
 
 def per_block(model):
@@ -55,7 +55,7 @@ def host_params(state) -> dict:
 
 
 def policy_dir(workdir: str | Path, step: int) -> Path:
-    return Path(workdir) / f"{PREFIX}{step}"
+    return Path(workdir) / step_dir_name(step)
 
 
 def write_policy(cfg: TrainConfig, state, step: int, stats: dict, language) -> Path:
@@ -143,9 +143,6 @@ def remove_temporaries(workdir: Path) -> list[Path]:
 def prune(workdir: Path, keep_steps: set[int]) -> None:
     """Removes the policy directories whose step is not in ``keep_steps``."""
     for d in Path(workdir).glob(f"{PREFIX}*"):
-        try:
-            step = int(d.name[len(PREFIX) :])
-        except ValueError:
-            continue
-        if step not in keep_steps:
+        step = step_of_dir(d)
+        if step is not None and step not in keep_steps:
             shutil.rmtree(d, ignore_errors=True)

@@ -399,7 +399,7 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
         "losses": [losses[s] for s in sorted(losses)],
         "loss_steps": sorted(losses),
         "checkpoints": str(ckpts.directory),
-        "policy": str(workdir / f"policy_{step}") if cfg.checkpoint.policy else None,
+        "policy": str(policies.policy_dir(workdir, step)) if cfg.checkpoint.policy else None,
         "tensorboard": str(workdir / "tb") if cfg.log.tensorboard else None,
         "skipped_updates": int(state.skipped),
     }

@@ -120,3 +120,12 @@ def test_bad_sources_name_the_problem(setup, tmp_path):
     # A t5-base policy must not silently fall back to byte ids.
     with pytest.raises(FileNotFoundError, match="no T5 tokenizer"):
         load_policy(save_policy(tmp_path / "q", cfg, params, ACTION_STATS, t5=tmp / "t5"))
+
+
+def test_step_dir_names_round_trip_and_reject_others():
+    from gam_jax.policy.checkpoint import step_dir_name, step_of_dir
+
+    assert step_dir_name(12) == "policy_12"
+    assert step_of_dir("runs/x/" + step_dir_name(12)) == 12
+    for name in ("policy_", "policy_x", "xpolicy_3", ".policy_4", "policy_1_2", "params"):
+        assert step_of_dir(name) is None, name
