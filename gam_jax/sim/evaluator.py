@@ -22,6 +22,7 @@ import json
 import os
 import platform
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -221,12 +222,22 @@ def _window_fn(env, policy, cfg: EvalConfig):
     return jax.jit(window)
 
 
-def run(env, policy, cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
+def run(
+    env,
+    policy,
+    cfg: EvalConfig,
+    progress: bool = True,
+    on_batch: Callable[[dict[str, Any]], bool | None] | None = None,
+) -> dict[str, Any]:
     """Evaluates ``policy`` (see :mod:`gam_jax.sim.policies`) on ``cfg``'s episodes.
 
     Args:
       env: a :class:`gam_jax.sim.env.BatchedEnv` (rendering unless the policy is the
         expert; ``video_envs`` > 0 to record).
+      on_batch: called after every batch with the results so far (this function's return
+        value without ``frames``: the finished episodes only); returning False stops the
+        run before the next batch (a caller's time budget). Batches run in plan order, so
+        the finished episodes are always the plan's first ones.
 
     Every batch: reset, ``cfg.wait_steps`` no-op steps (:meth:`BatchedEnv.settle`), then
     one policy call per chunk (observation rendered, flipped and cropped on the device;
@@ -237,7 +248,9 @@ def run(env, policy, cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
     ``length``, ``failed``) and ``frames`` (T, K, S, S, 3) of the first batch's first
     K = min(``video_envs``, episodes) worlds (or None), with ``video_success`` (K,) and
     ``video_episodes`` (K,): spare worlds of a batch larger than the plan are not filmed;
-    ``timing`` (:func:`rates`' input: seconds per phase and batch, control steps run).
+    ``timing`` (:func:`rates`' input: seconds per phase and batch, control steps run);
+    ``planned_episodes`` (the plan's length) and ``stopped`` (True when ``on_batch`` ended
+    the run early: the arrays then hold fewer episodes than planned).
     """
     from tqdm.auto import tqdm
 
@@ -276,6 +289,28 @@ def run(env, policy, cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
         unit="step",
         disable=not progress,
     )
+
+    def results(done: int) -> dict[str, Any]:
+        """The first ``done`` episodes' arrays and the timing so far (copies: a callback
+        may keep them while the run goes on)."""
+        return {
+            "task": plan.task[:done],
+            "axis": plan.axis[:done],
+            "level": plan.level[:done],
+            "success": success[:done].copy(),
+            "length": length[:done].copy(),
+            "failed": failed[:done].copy(),
+            "timing": {
+                "num_envs": N,
+                "batch_seconds": list(batch_seconds),
+                "batch_steps": list(batch_steps),
+                "phase_seconds": dict(clock.seconds),
+                "recorded_video": bool(record),
+            },
+            "planned_episodes": n,
+            "stopped": done < n,
+        }
+
     finished = 0
     for start in range(0, n, N):
         t_batch = time.perf_counter()
@@ -359,23 +394,10 @@ def run(env, policy, cfg: EvalConfig, progress: bool = True) -> dict[str, Any]:
         batch_steps.append(steps + cfg.wait_steps)
         bar.update(max(0, -(-limit // cfg.chunk) * cfg.chunk - steps))
         bar.set_postfix_str(f"{finished}/{n} episodes")
+        if on_batch is not None and on_batch(results(finished)) is False:
+            break
     bar.close()
-    out = {
-        "task": plan.task,
-        "axis": plan.axis,
-        "level": plan.level,
-        "success": success,
-        "length": length,
-        "failed": failed,
-        "frames": frames_out,
-        "timing": {
-            "num_envs": N,
-            "batch_seconds": batch_seconds,
-            "batch_steps": batch_steps,
-            "phase_seconds": clock.seconds,
-            "recorded_video": bool(record),
-        },
-    }
+    out = {**results(finished), "frames": frames_out}
     if frames_out is not None:
         out["video_success"] = video_success
         out["video_episodes"] = video_episodes

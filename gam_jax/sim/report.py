@@ -171,6 +171,7 @@ def evaluate(
     *,
     extra: dict[str, Any] | None = None,
     progress: bool = True,
+    on_batch=None,
 ) -> dict[str, Any]:
     """Runs ``cfg``'s episodes and writes ``out/report.json`` and the rollout video.
 
@@ -180,10 +181,13 @@ def evaluate(
       cfg: what to evaluate.
       out: output directory.
       extra: entries put first in the report (checkpoint, arguments, ...).
+      on_batch: :func:`gam_jax.sim.evaluator.run`'s per-batch callback (False stops the
+        run; the report then covers the finished episodes and says ``complete: false``).
 
     Returns:
       The report: ``extra``, ``num_envs``, ``image_size`` (the cameras' side),
-      ``policy_image_size`` (the side of the frames the policy got), ``chunk``, the fields of
+      ``policy_image_size`` (the side of the frames the policy got), ``chunk``,
+      ``planned_episodes``, ``complete`` (every planned episode ran), the fields of
       :func:`gam_jax.sim.evaluator.summarize`, ``suites`` (:func:`suite_rates`),
       ``protocol`` (its settings), ``rates`` (:func:`gam_jax.sim.evaluator.rates`:
       episodes/hour, env-steps/s, seconds per phase), ``seconds``, ``files`` (report,
@@ -192,7 +196,7 @@ def evaluate(
     """
     out = Path(out)
     t0 = time.time()
-    results = evaluator.run(env, policy, cfg, progress=progress)
+    results = evaluator.run(env, policy, cfg, progress=progress, on_batch=on_batch)
     files = {"report": str(out / "report.json")}
     files.update(write_rollouts(results, out, fps=env.config.control.control_hz))
     report = {
@@ -201,6 +205,8 @@ def evaluate(
         "image_size": env.config.image_size,
         "policy_image_size": cfg.image_size or env.config.image_size,
         "chunk": cfg.chunk,
+        "planned_episodes": results["planned_episodes"],
+        "complete": not results["stopped"],
         "protocol": {
             "name": cfg.protocol,
             "episodes": cfg.episodes,
@@ -225,8 +231,11 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
     success table, its intervals, and the rates (:func:`rate_line`) when measured."""
     ci = report.get("success_ci95")
     ci_text = f" (95% CI {ci[0]:.3f}-{ci[1]:.3f})" if ci and ci[0] is not None else ""
+    cut = ""
+    if report.get("complete") is False:  # never let a partial run read as the whole plan
+        cut = f" (stopped early: {report['episodes']} of {report['planned_episodes']} planned)"
     lines = [
-        f"success {report['success']:.3f}{ci_text} over {report['episodes']} episodes "
+        f"success {report['success']:.3f}{ci_text} over {report['episodes']} episodes{cut} "
         f"(mean length {report['mean_length']:.1f} steps, {report['unstable']} unstable)",
         success_table(report["suites"]),
         ci_table(report["suites"]),
