@@ -142,8 +142,8 @@ def write_rollouts(results: dict[str, Any], out: str | Path, fps: float) -> dict
     """``rollouts.mp4`` (the filmed episodes as a grid without empty tiles, green frame =
     success, red = failure) and ``rollouts.png`` (its last frame, enlarged to at least
     :data:`STILL_MIN_WIDTH` pixels) in ``out``; ``{}`` when nothing was
-    filmed. Returns ``{"video": path, "still": path}``; without PyAV (``av``) only the
-    still, with ``"video_error"`` saying why."""
+    filmed. Returns ``{"video": path, "still": path}``; without PyAV (``av``) and OpenCV
+    (:func:`gam_jax.sim.video.write_mp4`) only the still, with ``"video_error"`` saying why."""
     from gam_jax.sim import video
 
     frames = results.get("frames")
@@ -158,8 +158,10 @@ def write_rollouts(results: dict[str, Any], out: str | Path, fps: float) -> dict
     files = {"still": str(video.write_png(out / "rollouts.png", still))}
     try:
         files["video"] = str(video.write_mp4(out / "rollouts.mp4", tiles, fps=fps))
-    except ImportError as e:  # PyAV missing (e.g. a bare GPU image): the still still comes
+    except ImportError as e:  # PyAV and OpenCV missing: the still still comes
         files["video_error"] = f"no rollouts.mp4: {e} (pip install av)"
+    except RuntimeError as e:  # an encoder that would not open: keep the evaluation's report
+        files["video_error"] = f"no rollouts.mp4: {e}"
     return files
 
 

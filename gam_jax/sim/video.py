@@ -1,4 +1,5 @@
-"""Rollout videos: a grid of environments as one MP4 (H.264 through PyAV), and PNG stills."""
+"""Rollout videos: a grid of environments as one MP4 (H.264 through PyAV, else MPEG-4 Part 2
+through OpenCV), and PNG stills."""
 
 from __future__ import annotations
 
@@ -61,9 +62,12 @@ def upscaled(image: np.ndarray, min_width: int = 800) -> np.ndarray:
 
 def write_mp4(path: str | os.PathLike, frames: np.ndarray, fps: float = 20.0) -> Path:
     """Writes (T, H, W, 3) uint8 frames as H.264 MP4 (atomically: temp file, rename).
-    Odd sizes are padded by one pixel (H.264 needs even dimensions)."""
-    import av
+    Odd sizes are padded by one pixel (H.264 needs even dimensions).
 
+    Without PyAV the frames go through OpenCV's bundled FFmpeg as MPEG-4 Part 2 (``mp4v``:
+    its wheels carry no H.264 encoder; players such as VLC and ffmpeg read it, browsers
+    mostly not): the GPU image has OpenCV and not PyAV. ImportError when neither is there.
+    """
     frames = np.asarray(frames)
     if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
         raise ValueError(f"write_mp4 expects (T, H, W, 3) uint8, got {frames.shape} {frames.dtype}")
@@ -74,6 +78,16 @@ def write_mp4(path: str | os.PathLike, frames: np.ndarray, fps: float = 20.0) ->
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.mp4")
+    try:
+        import av
+    except ImportError as e:
+        try:
+            import cv2
+        except ImportError:
+            raise ImportError(f"{e}; nor OpenCV (cv2) to fall back on") from e
+        _write_mp4_opencv(cv2, tmp, frames, fps)
+        tmp.replace(path)
+        return path
     with av.open(str(tmp), mode="w") as box:
         stream = box.add_stream("libx264", rate=int(round(fps)))
         stream.width, stream.height = W, H
@@ -86,6 +100,20 @@ def write_mp4(path: str | os.PathLike, frames: np.ndarray, fps: float = 20.0) ->
             box.mux(packet)
     tmp.replace(path)
     return path
+
+
+def _write_mp4_opencv(cv2, tmp: Path, frames: np.ndarray, fps: float) -> None:
+    _, H, W, _ = frames.shape
+    out = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (W, H))
+    if not out.isOpened():
+        raise RuntimeError(f"OpenCV {cv2.__version__} could not open an mp4v writer for {tmp}")
+    try:
+        for f in frames:
+            out.write(np.ascontiguousarray(f[..., ::-1]))  # OpenCV takes BGR
+    finally:
+        out.release()
+    if not tmp.exists() or tmp.stat().st_size == 0:
+        raise RuntimeError(f"OpenCV {cv2.__version__} wrote no frames to {tmp}")
 
 
 def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:

@@ -171,3 +171,30 @@ def test_device_frames_stay_on_the_device_through_validation():
     assert policies.GAMPolicy.device_arrays and not getattr(
         policies.RandomPolicy, "device_arrays", False
     )
+
+
+def _hide(monkeypatch, *modules):
+    import sys
+
+    for m in modules:
+        monkeypatch.setitem(sys.modules, m, None)  # `import m` raises ImportError
+
+
+def test_mp4_without_pyav_goes_through_opencv(tmp_path, monkeypatch):
+    cv2 = pytest.importorskip("cv2")
+    _hide(monkeypatch, "av")
+    frames = np.random.default_rng(0).integers(0, 255, (5, 13, 10, 3), dtype=np.uint8)
+    path = video.write_mp4(tmp_path / "v.mp4", frames, fps=20)
+    cap = cv2.VideoCapture(str(path))
+    shapes = []
+    while (got := cap.read())[0]:
+        shapes.append(got[1].shape)
+    assert shapes == [(14, 10, 3)] * 5  # odd height padded, every frame there
+    assert not list(tmp_path.glob(".*tmp*"))
+
+
+def test_mp4_without_pyav_nor_opencv_says_so(tmp_path, monkeypatch):
+    _hide(monkeypatch, "av", "cv2")
+    frames = np.zeros((2, 8, 8, 3), np.uint8)
+    with pytest.raises(ImportError, match="cv2"):
+        video.write_mp4(tmp_path / "v.mp4", frames)
