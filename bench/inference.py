@@ -84,15 +84,24 @@ def resolve_attn(impl: str, dtype: str) -> str:
 
 
 def model_config(args, attn: str, pred_attn: str, history: int):
+    return gam_config(args.config, args.dtype, attn, pred_attn, history, args.image_size)
+
+
+def gam_config(
+    name: str, dtype: str, attn: str, pred_attn: str, history: int, image_size: int | None = None
+):
+    """The preset ``name`` computing and storing its params in ``dtype``, with the given
+    attention implementations (backbone, predictor), history and image side (None: the
+    preset's). bench/eval_scale.py builds its policy from it too."""
     from gam_jax.models import gam
 
-    cfg = gam.get_config(args.config)
+    cfg = gam.get_config(name)
     over = {"history": history}
-    if args.image_size:
-        over["image_size"] = args.image_size
+    if image_size:
+        over["image_size"] = image_size
     return cfg.replace(
-        backbone=cfg.backbone.replace(dtype=args.dtype, param_dtype=args.dtype, attn_impl=attn),
-        predictor=dataclasses.replace(cfg.predictor, dtype=args.dtype, attn_impl=pred_attn),
+        backbone=cfg.backbone.replace(dtype=dtype, param_dtype=dtype, attn_impl=attn),
+        predictor=dataclasses.replace(cfg.predictor, dtype=dtype, attn_impl=pred_attn),
         **over,
     )
 
