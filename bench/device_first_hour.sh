@@ -90,12 +90,8 @@ PY
 # fresh H100) and XLA's executables (the train step: 86-96 s). Both live in /tmp, so a second
 # call on the warm machine reads them; the end of this script returns them as
 # $OUT/caches.tar.xz, which a later call carries back in .whlcache/ (CACHES=0: neither).
-export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warp_cache}
-export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/gam_jax_xla_cache}
-export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
-if [ "${CACHES:-1}" = 1 ] && [ -f .whlcache/caches.tar.xz ] && [ ! -d "$WARP_CACHE_PATH" ]; then
-  tar -xJf .whlcache/caches.tar.xz -C /tmp && say "compile caches from .whlcache: $(du -sh /tmp/warp_cache /tmp/gam_jax_xla_cache 2>/dev/null | tr '\n\t' '  ')"
-fi
+source bench/device_caches.sh
+caches_in
 LOG_ARGS=""
 $PY -c "import tensorboardX" 2>/dev/null || LOG_ARGS="--log.no-tensorboard"
 command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
@@ -140,16 +136,7 @@ cp "$WORK/plots/loss.png" "$OUT/loss_$VARIANT.png" 2>/dev/null
 say "records"
 # Writes records also without an evaluation (success_rate null, "missing" says why).
 $PY -m bench.first_hour "$WORK" --variant "$VARIANT" --out "$OUT/first_hour_$VARIANT.json" || exit 4
-if [ "${CACHES:-1}" = 1 ] && [ "$WARP_CACHE_PATH" = /tmp/warp_cache ]; then
-  # One file (the call returns 8 at most, 16 MB each): Warp's kernels and XLA's executables,
-  # else Warp's alone (the larger saving: ~230 s of the first call; the CPU rehearsal's XLA
-  # cache alone was 53 MB).
-  for dirs in "warp_cache gam_jax_xla_cache" "warp_cache"; do
-    # shellcheck disable=SC2086  # the list splits on purpose
-    (cd /tmp && tar -cf - $dirs 2>/dev/null | xz -3 -T4 > "$OUT/caches.tar.xz")
-    SZ=$(stat -c %s "$OUT/caches.tar.xz" 2>/dev/null || echo 0)
-    if [ "$SZ" -le 16000000 ]; then say "compile caches returned ($dirs): caches.tar.xz, $SZ bytes (carry it back in .whlcache/)"; break; fi
-    say "caches.tar.xz of $dirs is $SZ bytes, over 16 MB: not returned"; rm -f "$OUT/caches.tar.xz"
-  done
-fi
+# One file (the call returns 8 at most, 16 MB each): Warp's kernels and XLA's executables,
+# else Warp's alone (the CPU rehearsal's XLA cache alone was 53 MB).
+caches_out
 say "done"

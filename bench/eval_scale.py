@@ -44,6 +44,7 @@ import math
 import signal
 import sys
 import time
+import traceback
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -377,7 +378,9 @@ def evaluate(args, run: Stages, rec: dict, dl: Deadline) -> None:
 
     extra = {"bench": "bench/eval_scale.py", "args": vars(args)}
     with run.stage("evaluate", rec):
-        rep = report.evaluate(env, gam, cfg, args.out, extra=extra, on_batch=on_batch)
+        rep = report.evaluate(
+            env, gam, cfg, args.out, extra=extra, progress=False, on_batch=on_batch
+        )
     rec["files"] = rep["files"]
     for line in report.summary_lines(rep):
         run.say(line)
@@ -390,14 +393,14 @@ def construct(args, run: Stages, rec: dict) -> None:
     import numpy as np
 
     from bench import inference
-    from gam_jax.policy import step as step_lib
+    from gam_jax.policy.step import step as policy_step
 
     n = args.num_envs
     rec["config"].update(num_envs=n, mode="construct")
     policy, cfg = build_policy(args, run, rec, n)
     model = policy.model
     step = jax.jit(
-        functools.partial(step_lib.step, model, decode_horizon=policy.decode_horizon, phase="grow")
+        functools.partial(policy_step, model, decode_horizon=policy.decode_horizon, phase="grow")
     )
     pshapes = inference.abstract(policy.params)
     _, state, images, proprio, view = inference.abstract_inputs(model, pshapes, n, args.history)
@@ -479,7 +482,10 @@ def main(argv=None) -> int:
         else:
             evaluate(args, run, rec, dl)
     except BaseException as e:  # a stage recorded where; the record still gets its totals
-        rec.setdefault("error", f"{type(e).__name__}: {str(e)[:500]}")
+        if "error" not in rec:  # raised outside any stage: not printed yet
+            rec["error"] = f"{type(e).__name__}: {str(e)[:500]}"
+            run.say(f"FAILED: {rec['error']}")
+            traceback.print_exc(file=sys.stdout)
         finish(rec, time.time() - T0)
         run.save()
         if isinstance(e, KeyboardInterrupt | SystemExit):
