@@ -1,5 +1,6 @@
-"""bench/eval_scale.py's record without the simulator: the fields of a run cut by its deadline
-and of a finished one, and which of them may claim the issue's target."""
+"""bench/eval_scale.py's record without the simulator (bench/eval_scale_record.py): the fields of
+a run cut by its deadline and of a finished one, and which of them may claim the issue's
+target."""
 
 import json
 
@@ -7,6 +8,7 @@ import numpy as np
 import pytest
 
 from bench import eval_scale
+from bench import eval_scale_record as record
 from bench.stages import Stages
 from gam_jax.sim import tasks
 
@@ -38,7 +40,7 @@ def _results(done: int, planned: int = 16) -> dict:
 
 
 def test_progress_of_a_partial_run():
-    p = eval_scale.progress(_results(8), chunk=4, wait_steps=0)
+    p = record.progress(_results(8), chunk=4, wait_steps=0)
     assert (p["episodes_done"], p["episodes_planned"], p["batches_done"]) == (8, 16, 2)
     assert p["policy_calls"] == 2 * 16 // 4
     assert p["rates"]["seconds"] == 16.0 and p["rates"]["episodes_per_hour"] == 3600 * 8 / 16
@@ -55,37 +57,37 @@ def test_progress_of_a_partial_run():
 def _rec(tmp_path, results, **config):
     run = Stages(tmp_path / eval_scale.RECORD)
     rec = run.new_record(name="eval_scale", config=config, stopped=None)
-    rec.update(eval_scale.progress(results, chunk=4, wait_steps=0))
+    rec.update(record.progress(results, chunk=4, wait_steps=0))
     return run, rec
 
 
 def test_a_run_stopped_by_its_deadline_is_never_complete(tmp_path):
     run, rec = _rec(tmp_path, _results(8), model="gam-tiny")
     rec["stopped"] = "deadline: 30 s left after batch 2, batch 3 needs ~40 s"
-    eval_scale.finish(rec, total_s=100.0)
+    record.finish(rec, total_s=100.0)
     run.save()
     back = json.loads((tmp_path / eval_scale.RECORD).read_text())[0]
     assert back["complete"] is False and back["episodes_done"] == 8
     assert back["stopped"].startswith("deadline") and back["met_target"] is None
     rec["stopped"] = None  # whatever did or did not say why: 8 of 16 is not the run
-    assert eval_scale.finish(rec, total_s=100.0)["complete"] is False
+    assert record.finish(rec, total_s=100.0)["complete"] is False
 
 
 def test_only_the_issue_configuration_claims_the_target(tmp_path):
     giant = {"model": "gam-giant", "image_size": 224, "views": 2, "max_steps": None}
     _, rec = _rec(tmp_path, _results(16), model="gam-tiny")
-    assert eval_scale.finish(rec, 100.0)["complete"] and rec["met_target"] is None
+    assert record.finish(rec, 100.0)["complete"] and rec["met_target"] is None
     _, rec = _rec(tmp_path, _results(16), **giant)
     rec["episodes_planned"] = rec["episodes_done"] = 2000
-    assert eval_scale.finish(rec, 590.0)["met_target"] is True
-    assert eval_scale.finish(rec, 610.0)["met_target"] is False
+    assert record.finish(rec, 590.0)["met_target"] is True
+    assert record.finish(rec, 610.0)["met_target"] is False
     rec["error"] = "evaluate: RuntimeError: out of memory"
-    assert eval_scale.finish(rec, 590.0)["complete"] is False and rec["met_target"] is False
+    assert record.finish(rec, 590.0)["complete"] is False and rec["met_target"] is False
 
 
 def test_next_batch_scales_with_its_step_limit():
-    assert eval_scale.next_batch_need(100.0, 448, 240) == pytest.approx(100 * 240 / 448)
-    assert eval_scale.next_batch_need(100.0, 240, 240) == 100.0
+    assert record.next_batch_need(100.0, 448, 240) == pytest.approx(100 * 240 / 448)
+    assert record.next_batch_need(100.0, 240, 240) == 100.0
 
 
 def test_bad_sizes_are_refused_by_name(capsys):
