@@ -39,6 +39,8 @@ class Args:
     image_size: camera resolution.
     depth: also render depth.
     physics: also time physics without rendering.
+    render_only: also time rendering without physics (both cameras of an unchanging
+      scene: issue 20's "rendering alone" figure).
     robot: ``robosuite`` or ``menagerie``.
     out: JSON path (default bench/results/sim_<backend>_<device>.json).
     """
@@ -49,6 +51,7 @@ class Args:
     image_size: int = 224
     depth: bool = False
     physics: bool = True
+    render_only: bool = True
     robot: str = "robosuite"
     out: str | None = None
     chunk: int = 8
@@ -82,11 +85,19 @@ def bench_mjx(args: Args, save) -> list[dict]:
         s0 = env.reset(episode_keys(0, np.arange(n)), task, none, jnp.zeros(n, jnp.int32))
         key = jax.random.key(1)
 
-        def loop(env, s, key, render: bool):
+        def loop(env, s, key, mode: str):
+            render = mode != "physics"
+
             def body(carry, k):
                 s, acc = carry
-                a = jax.random.uniform(k, (n, 7), minval=-0.3, maxval=0.3)
-                s = env._step(s, a)
+                if mode == "render_only":
+                    # The barrier makes the carried state look new to XLA every iteration,
+                    # so the render (an FFI call on a loop-invariant input) is not hoisted
+                    # out of the scan and run once.
+                    s = jax.lax.optimization_barrier(s)
+                else:
+                    a = jax.random.uniform(k, (n, 7), minval=-0.3, maxval=0.3)
+                    s = env._step(s, a)
                 if render:
                     obs = env._observe(s)
                     acc = acc + jnp.mean(obs["images"][:, :, ::16, ::16].astype(jnp.float32))
@@ -97,8 +108,9 @@ def bench_mjx(args: Args, save) -> list[dict]:
             return s, acc
 
         row = {"num_envs": n, "image_size": args.image_size, "depth": args.depth}
-        for mode in ["render", "physics"] if args.physics else ["render"]:
-            fn = jax.jit(lambda s, k, r=(mode == "render"), e=env: loop(e, s, k, r))
+        modes = ["render"] + ["physics"] * args.physics + ["render_only"] * args.render_only
+        for mode in modes:
+            fn = jax.jit(lambda s, k, m=mode, e=env: loop(e, s, k, m))
             t0 = time.time()
             s, acc = fn(s0, key)
             jax.block_until_ready(acc)
@@ -113,11 +125,14 @@ def bench_mjx(args: Args, save) -> list[dict]:
             row[f"{mode}_env_steps_per_s"] = sps
             if mode == "render":
                 row["frames_per_s"] = 2 * sps
+            if mode == "render_only":
+                row["render_only_frames_per_s"] = 2 * sps
             print(
-                f"N={n:5d} {mode:8s} {sps:10.1f} env-steps/s"
-                + (f"  {2 * sps:10.1f} frames/s" if mode == "render" else ""),
+                f"N={n:5d} {mode:11s} {sps:10.1f} env-steps/s"
+                + (f"  {2 * sps:10.1f} frames/s" if mode != "physics" else ""),
                 flush=True,
             )
+            save(rows + [row])  # every mode: a size cut short keeps what it timed
         row["build_s"] = time.time() - t_build
         row["buffers"] = env.buffer_use(s)
         rows.append(row)
