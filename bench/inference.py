@@ -336,9 +336,10 @@ def measure_point(args, params, batch: int, history: int, attn: str, pred_attn: 
         )
         for o in obs
     ]
+    # Policy._step donates its state: the raw loop runs on a copy, Policy.act keeps its own.
     raw, state, source = (
         getattr(policy, "_step", None),
-        getattr(policy, "_state", None),
+        jax.tree_util.tree_map(jnp.copy, getattr(policy, "_state", None)),
         "Policy._step",
     )
     try:

@@ -145,7 +145,15 @@ class PolicyConfig:
 # reuse one compilation.
 _language_jit = jax.jit(step_lib.language_state, static_argnums=0)
 _init_jit = jax.jit(step_lib.init_state, static_argnums=(0, 2, 3))
-_step_jit = jax.jit(step_lib.step, static_argnums=0, static_argnames=("decode_horizon", "phase"))
+# The state is donated: the new state reuses its buffers (at 500 worlds of GAM-Giant the
+# state is 16.5 GiB, which would otherwise be held twice during a step). A caller that
+# keeps an old state after a step must copy it first.
+_step_jit = jax.jit(
+    step_lib.step,
+    static_argnums=0,
+    static_argnames=("decode_horizon", "phase"),
+    donate_argnames=("state",),
+)
 
 
 class Policy:

@@ -234,3 +234,18 @@ def test_host_phase_equals_device_cond_and_has_no_cond(setup):
         assert "cond" in auto  # the check above can fail
     with pytest.raises(ValueError, match="phase"):
         step_lib.step(model, params, s_host, *args, phase="slid")
+
+
+def test_act_donates_the_state(setup):
+    """Policy.act hands its old state's buffers to the new state (XLA donation): the
+    state is held once, not twice, during a step (16.5 GiB at 500 worlds of GAM-Giant)."""
+    _, _, policy, _, _ = setup
+    policy.reset(["open the drawer", "close the drawer"])
+    rng = np.random.default_rng(1)
+    policy.act(_obs(rng))
+    old = policy._state
+    policy.act(_obs(rng))
+    leaves = jax.tree_util.tree_leaves(old)
+    assert leaves and all(x.is_deleted() for x in leaves if hasattr(x, "is_deleted"))
+    assert not any(x.is_deleted() for x in jax.tree_util.tree_leaves(policy._state))
+    policy.act(_obs(rng))  # the new state steps on
