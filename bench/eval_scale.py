@@ -311,8 +311,11 @@ def construct(args, run: Stages, rec: dict) -> None:
     rec["config"].update(num_envs=n, mode="construct")
     policy, cfg = build_policy(args, run, rec, n)
     model = policy.model
+    # Donating the state as Policy.act's step does (gam_jax.policy.policy._step_jit), so
+    # the memory analysis is that of the evaluation's program.
     step = jax.jit(
-        functools.partial(policy_step, model, decode_horizon=policy.decode_horizon, phase="grow")
+        functools.partial(policy_step, model, decode_horizon=policy.decode_horizon, phase="grow"),
+        donate_argnums=1,
     )
     pshapes = inference.abstract(policy.params)
     _, state, images, proprio, view = inference.abstract_inputs(model, pshapes, n, args.history)
@@ -324,7 +327,7 @@ def construct(args, run: Stages, rec: dict) -> None:
     if mem is not None:
         rec["xla_memory_gib"] = {
             k: getattr(mem, f"{k}_size_in_bytes") / 2**30
-            for k in ("argument", "output", "temp", "generated_code")
+            for k in ("argument", "output", "alias", "temp", "generated_code")
             if hasattr(mem, f"{k}_size_in_bytes")
         }
         run.say(f"XLA memory (this backend's compile), GiB: {rec['xla_memory_gib']}")
