@@ -36,10 +36,45 @@ import jax
 import orbax.checkpoint as ocp
 
 from gam_jax.train.config import CheckpointConfig
+from gam_jax.utils.cli import UserError
 
 log = logging.getLogger(__name__)
 UNRESTORABLE = "unrestorable"  # where checkpoints that fail to restore are set aside
 KEEP_UNRESTORABLE = 2  # how many of them are kept (the newest)
+
+
+# Room kept free beyond a write's own bytes (metadata, the temporary directory's rename).
+SPACE_MARGIN = 256 << 20
+
+
+class DiskSpaceError(UserError):
+    """Too little free space for a checkpoint or policy directory: the user frees space or
+    keeps fewer checkpoints (seen on a GPU machine's 64 GB disk: orbax failed mid-write
+    with a 200-line RESOURCE_EXHAUSTED traceback at the fourth gam-giant checkpoint)."""
+
+
+def tree_bytes(tree) -> int:
+    """Bytes of every array leaf of ``tree`` (global sizes: a checkpoint on a shared file
+    system holds all of them)."""
+    return sum(int(x.nbytes) for x in jax.tree_util.tree_leaves(tree) if hasattr(x, "nbytes"))
+
+
+def _gb(n: float) -> str:
+    return f"{n / 1e9:.1f} GB"
+
+
+def check_space(directory: str | Path, need: int, what: str, hint: str = "") -> None:
+    """Raises :class:`DiskSpaceError` unless ``directory``'s file system has ``need`` bytes
+    (+ :data:`SPACE_MARGIN`) free: before a write starts, not when it fails half-way."""
+    d = Path(directory)
+    while not d.exists() and d != d.parent:  # the nearest existing parent's file system
+        d = d.parent
+    free = shutil.disk_usage(d).free
+    if free < need + SPACE_MARGIN:
+        raise DiskSpaceError(
+            f"{what} needs about {_gb(need)} in {directory}, {_gb(free)} free there: free "
+            f"space{hint}"
+        )
 
 
 class LoaderHandler(ocp.CheckpointHandler):
@@ -97,6 +132,12 @@ class Checkpoints:
         """Starts saving ``state`` (async if configured); errors of an earlier async save
         are raised here."""
         self.manager.check_for_errors()
+        check_space(
+            self.directory,
+            tree_bytes(state),
+            f"checkpoint {step}",
+            f" or keep fewer checkpoints (--checkpoint.keep, now {self.cfg.keep})",
+        )
         items = {"state": ocp.args.StandardSave(state), "meta": ocp.args.JsonSave(meta)}
         if self.with_data:
             if loader is None:

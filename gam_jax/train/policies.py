@@ -62,9 +62,15 @@ def write_policy(cfg: TrainConfig, state, step: int, stats: dict, language) -> P
     """``workdir/policy_STEP``: a params-only policy directory (process 0 writes it; every
     process calls this, the params gather is a collective)."""
     from gam_jax.policy.checkpoint import save_policy
+    from gam_jax.train.checkpoints import check_space, tree_bytes
 
     params = host_params(state)
     out = policy_dir(Path(cfg.workdir).expanduser().resolve(), step)
+    # Every process checks (the run directory is shared): one raising alone would leave
+    # the others waiting in the next collective.
+    check_space(
+        out.parent, tree_bytes(params), out.name, " or turn them off (--checkpoint.no-policy)"
+    )
     if jax.process_index() != 0:
         return out
     action, proprio = norm_stats(stats, cfg.eval_dataset)
