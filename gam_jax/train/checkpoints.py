@@ -59,6 +59,39 @@ def tree_bytes(tree) -> int:
     return sum(int(x.nbytes) for x in jax.tree_util.tree_leaves(tree) if hasattr(x, "nbytes"))
 
 
+def abstract_bytes(tree, itemsize: int | None = None) -> int:
+    """Bytes of ``tree``'s leaves from shapes and dtypes alone (arrays or ShapeDtypeStructs);
+    ``itemsize`` overrides the dtype's (4: as float32, a policy directory's params)."""
+    import numpy as np
+
+    return sum(
+        int(np.prod(x.shape)) * (itemsize or np.dtype(x.dtype).itemsize)
+        for x in jax.tree_util.tree_leaves(tree)
+        if hasattr(x, "shape") and hasattr(x, "dtype")
+    )
+
+
+def space_warning(directory: str | Path, cfg: CheckpointConfig, target) -> str | None:
+    """A warning when ``directory``'s free space cannot hold what the run keeps at its
+    peak: ``keep`` checkpoints and one being written, and as many fp32 policy directories
+    when ``cfg.policy`` (``target``: the TrainState, abstract or real). None when it fits."""
+    state = abstract_bytes(target)
+    policy = abstract_bytes((target.params, target.frozen), itemsize=4) if cfg.policy else 0
+    need = (cfg.keep + 1) * (state + policy)
+    d = Path(directory)
+    while not d.exists() and d != d.parent:
+        d = d.parent
+    free = shutil.disk_usage(d).free
+    if need <= free:
+        return None
+    each = f"{_gb(state)} a checkpoint" + (f" + {_gb(policy)} a policy directory" if policy else "")
+    return (
+        f"{directory} has {_gb(free)} free, but keeping {cfg.keep} checkpoints (+1 being written) "
+        f"needs about {_gb(need)} ({each}): the run will stop at the checkpoint that does not "
+        "fit; lower --checkpoint.keep or free space"
+    )
+
+
 def _gb(n: float) -> str:
     return f"{n / 1e9:.1f} GB"
 

@@ -241,6 +241,8 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
         run_name=cfg.name,
         config_dict=to_dict(cfg),
     )
+    if is_main and (warning := ckpt_lib.space_warning(ckpts.directory, cfg.checkpoint, target)):
+        reporter.message("warning: " + warning)  # an hour in is too late to find out
     signals = _Signals().install()
     if is_main:  # after the signal handlers: from here on SIGTERM means "save and stop"
         write_text_atomic(

@@ -50,3 +50,29 @@ def test_save_goes_ahead_with_room(tmp_path, monkeypatch):
 
 def test_check_space_looks_at_the_nearest_existing_parent(tmp_path):
     ckpt_lib.check_space(tmp_path / "not" / "yet", 1, "policy_3")  # no FileNotFoundError
+
+
+def test_space_warning_counts_kept_checkpoints_and_policies(tmp_path, monkeypatch):
+    import jax
+
+    from gam_jax.train.state import TrainState
+
+    sds = jax.ShapeDtypeStruct
+    target = TrainState(
+        step=sds((), jnp.int32),
+        params={"w": sds((1000, 1000), jnp.float32)},  # 4 MB
+        frozen={"f": sds((1000, 1000), jnp.bfloat16)},  # 2 MB, 4 MB as fp32
+        opt_state={"mu": sds((1000, 1000), jnp.float32), "nu": sds((1000, 1000), jnp.float32)},
+        rng=sds((2,), jnp.uint32),
+        skipped=sds((), jnp.int32),
+    )
+    state = ckpt_lib.abstract_bytes(target)
+    assert state == 4 * 10**6 * 3 + 2 * 10**6 + 8 + 8
+    need = 3 * (state + 8 * 10**6)  # keep 2 (+1 being written), policies as fp32
+    for free, warned in ((need, False), (need - 1, True)):
+        monkeypatch.setattr(shutil, "disk_usage", lambda p, f=free: Usage(10**12, 0, f))
+        w = ckpt_lib.space_warning(tmp_path, CheckpointConfig(keep=2), target)
+        assert (w is not None) == warned, w
+    assert "keeping 2 checkpoints" in w and "--checkpoint.keep" in w and str(tmp_path) in w
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: Usage(10**12, 0, 3 * state))
+    assert ckpt_lib.space_warning(tmp_path, CheckpointConfig(keep=2, policy=False), target) is None
