@@ -53,14 +53,9 @@ class DiskSpaceError(UserError):
     with a 200-line RESOURCE_EXHAUSTED traceback at the fourth gam-giant checkpoint)."""
 
 
-def tree_bytes(tree) -> int:
-    """Bytes of every array leaf of ``tree`` (global sizes: a checkpoint on a shared file
-    system holds all of them)."""
-    return sum(int(x.nbytes) for x in jax.tree_util.tree_leaves(tree) if hasattr(x, "nbytes"))
-
-
-def abstract_bytes(tree, itemsize: int | None = None) -> int:
-    """Bytes of ``tree``'s leaves from shapes and dtypes alone (arrays or ShapeDtypeStructs);
+def tree_bytes(tree, itemsize: int | None = None) -> int:
+    """Bytes of ``tree``'s array leaves from their shapes and dtypes (arrays or
+    ShapeDtypeStructs; global sizes: a checkpoint on a shared file system holds them all);
     ``itemsize`` overrides the dtype's (4: as float32, a policy directory's params)."""
     import numpy as np
 
@@ -71,17 +66,27 @@ def abstract_bytes(tree, itemsize: int | None = None) -> int:
     )
 
 
+def _gb(n: float) -> str:
+    return f"{n / 1e9:.1f} GB"
+
+
+def _free_bytes(directory: Path) -> int:
+    """Free bytes of the file system ``directory`` is (or will be) on: its nearest existing
+    parent's."""
+    d = directory
+    while not d.exists() and d != d.parent:
+        d = d.parent
+    return shutil.disk_usage(d).free
+
+
 def space_warning(directory: str | Path, cfg: CheckpointConfig, target) -> str | None:
     """A warning when ``directory``'s free space cannot hold what the run keeps at its
     peak: ``keep`` checkpoints and one being written, and as many fp32 policy directories
     when ``cfg.policy`` (``target``: the TrainState, abstract or real). None when it fits."""
-    state = abstract_bytes(target)
-    policy = abstract_bytes((target.params, target.frozen), itemsize=4) if cfg.policy else 0
+    state = tree_bytes(target)
+    policy = tree_bytes((target.params, target.frozen), itemsize=4) if cfg.policy else 0
     need = (cfg.keep + 1) * (state + policy)
-    d = Path(directory)
-    while not d.exists() and d != d.parent:
-        d = d.parent
-    free = shutil.disk_usage(d).free
+    free = _free_bytes(Path(directory))
     if need <= free:
         return None
     each = f"{_gb(state)} a checkpoint" + (f" + {_gb(policy)} a policy directory" if policy else "")
@@ -92,17 +97,10 @@ def space_warning(directory: str | Path, cfg: CheckpointConfig, target) -> str |
     )
 
 
-def _gb(n: float) -> str:
-    return f"{n / 1e9:.1f} GB"
-
-
 def check_space(directory: str | Path, need: int, what: str, hint: str = "") -> None:
     """Raises :class:`DiskSpaceError` unless ``directory``'s file system has ``need`` bytes
     (+ :data:`SPACE_MARGIN`) free: before a write starts, not when it fails half-way."""
-    d = Path(directory)
-    while not d.exists() and d != d.parent:  # the nearest existing parent's file system
-        d = d.parent
-    free = shutil.disk_usage(d).free
+    free = _free_bytes(Path(directory))
     if free < need + SPACE_MARGIN:
         raise DiskSpaceError(
             f"{what} needs about {_gb(need)} in {directory}, {_gb(free)} free there: free "

@@ -66,7 +66,7 @@ def test_space_warning_counts_kept_checkpoints_and_policies(tmp_path, monkeypatc
         rng=sds((2,), jnp.uint32),
         skipped=sds((), jnp.int32),
     )
-    state = ckpt_lib.abstract_bytes(target)
+    state = ckpt_lib.tree_bytes(target)
     assert state == 4 * 10**6 * 3 + 2 * 10**6 + 8 + 8
     need = 3 * (state + 8 * 10**6)  # keep 2 (+1 being written), policies as fp32
     for free, warned in ((need, False), (need - 1, True)):
