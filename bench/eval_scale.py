@@ -39,7 +39,6 @@ frames): the giant construction path where no GPU is (bench/NOTES.md).
 from __future__ import annotations
 
 import argparse
-import functools
 import math
 import signal
 import sys
@@ -301,26 +300,20 @@ def evaluate(args, run: Stages, rec: dict, dl: Deadline) -> None:
 def construct(args, run: Stages, rec: dict) -> None:
     """The policy stages, then its grow-phase step (what the first ``act`` runs) lowered
     and compiled for ``--num-envs`` worlds; ``--construct-call`` runs it once."""
-    import jax
     import numpy as np
 
     from bench import inference
-    from gam_jax.policy.step import step as policy_step
+    from gam_jax.policy.policy import _step_jit  # Policy.act's own jit (state donated)
 
     n = args.num_envs
     rec["config"].update(num_envs=n, mode="construct")
     policy, cfg = build_policy(args, run, rec, n)
     model = policy.model
-    # Donating the state as Policy.act's step does (gam_jax.policy.policy._step_jit), so
-    # the memory analysis is that of the evaluation's program.
-    step = jax.jit(
-        functools.partial(policy_step, model, decode_horizon=policy.decode_horizon, phase="grow"),
-        donate_argnums=1,
-    )
     pshapes = inference.abstract(policy.params)
     _, state, images, proprio, view = inference.abstract_inputs(model, pshapes, n, args.history)
+    statics = {"decode_horizon": policy.decode_horizon, "phase": "grow"}
     with run.stage("lower", rec):
-        lowered = step.lower(pshapes, state, images, proprio, view)
+        lowered = _step_jit.lower(model, pshapes, state, images, proprio, view, **statics)
     with run.stage("compile", rec):
         compiled = lowered.compile()
     mem = compiled.memory_analysis()
