@@ -168,7 +168,7 @@ def main(args: Args) -> int:
         if render is None:
             inner = getattr(policy, "policy", None)  # GAMPolicy -> gam_jax.policy.Policy
             render = getattr(inner, "render_size", None) or image_size
-        resize = None if render == image_size else image_size
+        resize = evaluator.policy_image_size(render, image_size)
         cfg = dataclasses.replace(cfg, chunk=chunk, video_envs=video_envs, image_size=resize)
         from gam_jax.sim.env import BatchedEnv, EnvConfig  # MJX-Warp: a slow import, last
 

@@ -98,6 +98,12 @@ class EvalConfig:
         return cls(protocol=name, **base)
 
 
+def policy_image_size(render_size: int, image_size: int) -> int | None:
+    """:attr:`EvalConfig.image_size` for cameras rendering ``render_size`` px and a policy
+    seeing ``image_size`` px: None (no resize) when they agree."""
+    return None if render_size == image_size else image_size
+
+
 def parse_perturbations(specs) -> list[tuple[int, int]]:
     """``["camera:1,3", "noise"]`` -> [(-1, 0), (camera, 1), (camera, 3), (noise, 1..5)].
     Unknown axes or levels outside 1..5 are errors listing the valid ones."""

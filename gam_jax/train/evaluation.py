@@ -68,8 +68,7 @@ PREFIX = "eval/"
 
 
 def _policy_size(cfg: TrainConfig) -> int | None:
-    size = cfg.model.image_size
-    return None if render_size(cfg) == size else size
+    return sim_eval.policy_image_size(render_size(cfg), cfg.model.image_size)
 
 
 def sim_config(cfg: TrainConfig) -> sim_eval.EvalConfig:
