@@ -48,7 +48,13 @@ class Args:
     wait_steps: int | None = None
     """No-op control steps before the policy acts, outside the step limit (protocol's)."""
     crop_area: float | None = None
-    """Centre crop of both views as an area fraction, re-sized back (protocol's; 1 = none)."""
+    """Centre crop of the views as an area fraction, re-sized back. Default: with the
+    ``default`` protocol, a policy directory's ``train_crop`` (the trainer records the
+    training crop, so the policy sees the field of view it learned), else the protocol's
+    (``default``: 1 = none)."""
+    crop_wrist: bool | None = None
+    """Crop the wrist view too (else the external view alone, as training crops by default).
+    Default: as ``--crop-area``'s source (a policy directory's, else the protocol's: yes)."""
     flip: str | None = None
     """``none``, ``vertical``, ``horizontal`` or ``rotate180`` of the policy's images."""
     max_steps: int | None = None
@@ -146,6 +152,7 @@ def main(args: Args) -> int:
             seed=args.seed,
             wait_steps=args.wait_steps,
             crop_area=args.crop_area,
+            crop_wrist=args.crop_wrist,
             flip=args.flip,
             max_steps=args.max_steps,
             window=args.window,
@@ -164,10 +171,14 @@ def main(args: Args) -> int:
         control = ControlConfig()
         policy, image_size, chunk = make_policy(args, control, num_envs, seed=cfg.seed)
         video_envs = min(max(args.video_envs, 0), num_envs)
+        inner = getattr(policy, "policy", None)  # GAMPolicy -> gam_jax.policy.Policy
         render = args.render_size
         if render is None:
-            inner = getattr(policy, "policy", None)  # GAMPolicy -> gam_jax.policy.Policy
             render = getattr(inner, "render_size", None) or image_size
+        crop = getattr(inner, "train_crop", None)
+        if crop is not None and args.crop_area is None and args.protocol == "default":
+            wrist = crop[1] if args.crop_wrist is None else args.crop_wrist
+            cfg = dataclasses.replace(cfg, crop_area=crop[0], crop_wrist=wrist)
         resize = evaluator.policy_image_size(render, image_size)
         cfg = dataclasses.replace(cfg, chunk=chunk, video_envs=video_envs, image_size=resize)
         from gam_jax.sim.env import BatchedEnv, EnvConfig  # MJX-Warp: a slow import, last

@@ -59,6 +59,4 @@ def features(image_size: int = 224):
         "task": f.Text(),
         "has_depth": f.Scalar(dtype=np.bool_),
     }
-    return f.FeaturesDict(
-        {"steps": f.Dataset(step), "episode_metadata": f.FeaturesDict(meta)}
-    )
+    return f.FeaturesDict({"steps": f.Dataset(step), "episode_metadata": f.FeaturesDict(meta)})

@@ -19,6 +19,9 @@ A policy directory holds
   ``render_size`` (optional): the camera side the training frames were rendered at
   before the data pipeline resized them to the model's (``launch/evaluate.py`` renders
   at it and resizes the same way; null or absent = the model's own side);
+  ``train_crop`` (optional): ``{"area", "wrist"}``, the training frames' crop (its area
+  fraction, whether the wrist view was cropped); ``launch/evaluate.py`` centre-crops as
+  much by default, so that the policy sees the field of view it was trained on;
 * ``t5/``: a copy of the T5 checkpoint when saved with ``bundle_t5=True``.
 
 ``load_policy`` also reads the reference GAM's training checkpoint (``.pt``, through
@@ -76,6 +79,7 @@ def save_policy(
     bundle_t5: bool = False,
     overwrite: bool = False,
     render_size: int | None = None,
+    train_crop: tuple[float, bool] | None = None,
 ) -> Path:
     """Writes a policy directory (atomically: a crash leaves no half-written directory).
 
@@ -88,6 +92,8 @@ def save_policy(
       bundle_t5: copy the local ``t5`` directory into the policy directory.
       render_size: the camera side of the training frames before the pipeline resized
         them (the simulator demonstrations' side); None = the model's image size.
+      train_crop: (area, wrist) of the training frames' crop (area fraction in (0, 1];
+        wrist: whether the wrist view was cropped too); None = none recorded.
     """
     from gam_jax.weights import params_io
 
@@ -114,6 +120,11 @@ def save_policy(
     }
     if render_size is not None and render_size != config.image_size:
         spec["render_size"] = int(render_size)
+    if train_crop is not None:
+        area, wrist = train_crop
+        if not 0.0 < area <= 1.0:
+            raise ValueError(f"save_policy: train_crop area must be in (0, 1], got {area}")
+        spec["train_crop"] = {"area": float(area), "wrist": bool(wrist)}
     with files.atomic_directory(directory, overwrite=overwrite) as tmp:
         params_io.save_params(params, tmp / PARAMS_FILE, config=spec["config"])
         if uses_language and bundle_t5:
@@ -205,6 +216,8 @@ def load_policy(
         proprio_stats = None if proprio is None else NormStats.from_dict(proprio)
         t5_entry, tok_entry, base = spec["t5"], spec["tokenizer"], source
         render_size = spec.get("render_size")
+        crop = spec.get("train_crop")
+        train_crop = None if crop is None else (float(crop["area"]), bool(crop["wrist"]))
     elif source.suffix in REFERENCE_SUFFIXES:
         from gam_jax.weights import gam_reference
 
@@ -215,7 +228,7 @@ def load_policy(
         action_stats, proprio_stats = ckpt.action_stats, ckpt.proprio_stats
         pred = ckpt.raw_config.get("predictor") or {}
         t5_entry, tok_entry, base = pred.get("t5_model", t5_weights.PAPER_HUB_ID), "hf", None
-        render_size = None
+        render_size = train_crop = None
     else:
         raise ValueError(
             f"{source}: not a policy directory or a reference checkpoint "
@@ -240,4 +253,5 @@ def load_policy(
         policy_config=PolicyConfig(num_envs=num_envs, history=history),
     )
     policy.render_size = render_size
+    policy.train_crop = train_crop
     return policy

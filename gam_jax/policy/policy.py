@@ -221,6 +221,9 @@ class Policy:
         # resized them to config.image_size (a policy directory's ``render_size``); None =
         # config.image_size. Evaluators render at it and resize (gam_jax.sim.protocol).
         self.render_size: int | None = None
+        # (area, wrist) of the training frames' crop (a policy directory's ``train_crop``):
+        # evaluators centre-crop as much so the field of view matches; None = not recorded.
+        self.train_crop: tuple[float, bool] | None = None
 
     def with_options(self, **changes) -> Policy:
         """The same model, params and stats with ``PolicyConfig`` fields changed, e.g.
@@ -233,7 +236,7 @@ class Policy:
             language_encoder=self.language_encoder,
             policy_config=dataclasses.replace(self.policy_config, **changes),
         )
-        out.render_size = self.render_size
+        out.render_size, out.train_crop = self.render_size, self.train_crop
         return out
 
     @property

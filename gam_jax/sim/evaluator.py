@@ -45,7 +45,7 @@ class EvalConfig:
     chunk: control steps executed open loop per policy call (<= the policy's C).
     seed: base seed of every episode's randomness.
     video_envs: how many worlds of the first batch to record for the video grid.
-    wait_steps, crop_area, flip: see :class:`gam_jax.sim.protocol.Protocol`.
+    wait_steps, crop_area, crop_wrist, flip: see :class:`gam_jax.sim.protocol.Protocol`.
     window: for a policy with a pure JAX step (``jax_step``:
       :class:`~gam_jax.sim.policies.GAMPolicy`, ``JaxFunctionPolicy``), run this many chunks (observe,
       policy, control steps) as one compiled ``lax.scan`` per host call; 0 = one host
@@ -69,6 +69,7 @@ class EvalConfig:
     video_envs: int = 0
     wait_steps: int = 0
     crop_area: float = 1.0
+    crop_wrist: bool = True
     flip: str = "none"
     protocol: str = "default"
     window: int = 0
@@ -188,14 +189,19 @@ class _Clock:
         return out
 
 
+def _view_images(images, cfg: EvalConfig):
+    """(N, V, R, R, 3) rendered frames -> the policy's, under ``cfg``'s flip, crop and size."""
+    return protocol_lib.policy_images(
+        images, cfg.crop_area, cfg.flip, cfg.image_size, crop_wrist=cfg.crop_wrist
+    )
+
+
 def _policy_view(env, cfg: EvalConfig):
     """Jitted observe + the protocol's flip and crop: the policy's observation on device."""
 
     def view(s):
         obs = env._observe(s)
-        obs["images"] = protocol_lib.policy_images(
-            obs["images"], cfg.crop_area, cfg.flip, cfg.image_size
-        )
+        obs["images"] = _view_images(obs["images"], cfg)
         return obs
 
     return jax.jit(view)
@@ -212,9 +218,7 @@ def _window_fn(env, policy, cfg: EvalConfig):
         def body(carry, _):
             s, pcarry, bad = carry
             obs = env._observe(s)
-            obs["images"] = protocol_lib.policy_images(
-                obs["images"], cfg.crop_area, cfg.flip, cfg.image_size
-            )
+            obs["images"] = _view_images(obs["images"], cfg)
             a, pcarry = policy.jax_step(params, pcarry, obs)
             a = jnp.asarray(a, jnp.float32)[:, : cfg.chunk]
             bad = bad | (~jnp.all(jnp.isfinite(a), axis=(1, 2)) & ~s.done)

@@ -34,8 +34,11 @@ class Protocol:
     seed: base seed (episode i draws its layout and noise from (seed, i)).
     wait_steps: no-op control steps (zero motion, gripper open) after reset, before the
       policy's first observation; not counted in the episode's step limit or length.
-    crop_area: centre crop of every camera view, as a fraction of the image area (side
+    crop_area: centre crop of the camera views, as a fraction of the image area (side
       ``sqrt(crop_area)``), re-sized to the policy's image size; 1 = no crop.
+    crop_wrist: whether the wrist view (view 1) is cropped too; False crops the external
+      view (view 0) alone and only resizes the wrist view, which is what the training
+      pipeline's augmentation does by default (``AugmentConfig.crop_wrist``).
     flip: ``none``, ``vertical``, ``horizontal`` or ``rotate180`` (both) of the images the
       policy sees.
     """
@@ -45,6 +48,7 @@ class Protocol:
     seed: int = 0
     wait_steps: int = 0
     crop_area: float = 1.0
+    crop_wrist: bool = True
     flip: str = "none"
 
     def __post_init__(self):
@@ -89,9 +93,14 @@ def crop_window(size: int, crop_area: float) -> tuple[int, int]:
 
 
 def policy_images(
-    images: jnp.ndarray, crop_area: float = 1.0, flip: str = "none", size: int | None = None
+    images: jnp.ndarray,
+    crop_area: float = 1.0,
+    flip: str = "none",
+    size: int | None = None,
+    crop_wrist: bool = True,
 ) -> jnp.ndarray:
-    """(..., R, R, 3) uint8 camera frames -> what the policy sees, (..., S, S, 3), on the device.
+    """(..., V, R, R, 3) uint8 camera frames -> what the policy sees, (..., V, S, S, 3), on
+    the device (view 0 the external camera, view 1 the wrist camera).
 
     Flip first (the reference flips in its environment wrapper), then the centre crop and
     a bicubic resize to S (``size``; None = R, the frames' own side) with the training
@@ -101,8 +110,14 @@ def policy_images(
     demonstrations' side R and resized here are the training frames' image formation
     (``augment_np.prepare_rgb``: crop, then resize when the side differs); frames rendered
     at S directly are not (no downsampling filter: sharper, aliased edges).
-    ``crop_area``, ``flip`` and ``size`` are static (Python values).
+    ``crop_wrist`` False crops view 0 alone (the other views are only resized), as the
+    training pipeline crops the external view only by default. ``crop_area``, ``flip``,
+    ``size`` and ``crop_wrist`` are static (Python values).
     """
+    if not crop_wrist and crop_area < 1.0 and images.ndim >= 4 and images.shape[-4] > 1:
+        ext = policy_images(images[..., :1, :, :, :], crop_area, flip, size)
+        rest = policy_images(images[..., 1:, :, :, :], 1.0, flip, size)
+        return jnp.concatenate([ext, rest], axis=-4)
     if flip in ("vertical", "rotate180"):
         images = images[..., ::-1, :, :]
     if flip in ("horizontal", "rotate180"):

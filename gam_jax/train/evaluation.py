@@ -62,13 +62,19 @@ from gam_jax.train.config import TrainConfig
 # render_size: the camera side of the run's evaluations, its demonstrations' (the policy
 # gets the frames resized to the model's side, as the pipeline resized them into training
 # frames).
-from gam_jax.train.policies import host_params, norm_stats, render_size
+from gam_jax.train.policies import host_params, norm_stats, render_size, train_crop
 
 PREFIX = "eval/"
 
 
 def _policy_size(cfg: TrainConfig) -> int | None:
     return sim_eval.policy_image_size(render_size(cfg), cfg.model.image_size)
+
+
+def _crop(cfg: TrainConfig) -> dict:
+    """EvalConfig's crop fields: the centre crop matching the training frames' crop."""
+    crop = train_crop(cfg)
+    return {} if crop is None else {"crop_area": crop[0], "crop_wrist": crop[1]}
 
 
 def sim_config(cfg: TrainConfig) -> sim_eval.EvalConfig:
@@ -81,6 +87,7 @@ def sim_config(cfg: TrainConfig) -> sim_eval.EvalConfig:
         seed=cfg.seed,
         video_envs=0,
         image_size=_policy_size(cfg),
+        **_crop(cfg),
     )
 
 
@@ -97,6 +104,7 @@ def final_sim_config(cfg: TrainConfig, num_envs: int | None = None) -> sim_eval.
         seed=e.final_seed,
         video_envs=video,
         image_size=_policy_size(cfg),
+        **_crop(cfg),
     )
 
 

@@ -90,7 +90,20 @@ def write_policy(cfg: TrainConfig, state, step: int, stats: dict, language) -> P
         bundle_t5=bundle,
         overwrite=True,
         render_size=render_size(cfg),
+        train_crop=train_crop(cfg),
     )
+
+
+def train_crop(cfg: TrainConfig) -> tuple[float, bool] | None:
+    """(area, wrist) of the random crop the run's training frames went through
+    (``cfg.data.augment``: the crop's area fraction, whether the wrist view was cropped);
+    None for synthetic batches, which are not cropped. Policy directories record it and the
+    run's simulator evaluations centre-crop as much: frames shown uncropped would give the
+    policy a field of view ``1 / sqrt(area)`` wider than any it was trained on."""
+    if cfg.source != "rlds":
+        return None
+    aug = cfg.data.augment
+    return float(aug.crop_area), bool(aug.crop_wrist)
 
 
 def render_size(cfg: TrainConfig) -> int:

@@ -91,6 +91,31 @@ def test_policy_directory_records_the_render_size(setup):
     assert load_policy(same, num_envs=N).render_size is None
 
 
+def test_policy_directory_records_the_training_crop(setup):
+    """The training frames' crop (area, wrist view cropped or not) travels with the policy:
+    launch/evaluate.py centre-crops as much. Absent when not given."""
+    tmp, cfg, params, _, _ = setup
+    out = save_policy(
+        tmp / "tc" / "policy", cfg, params, ACTION_STATS, t5=tmp / "t5", tokenizer="bytes",
+        train_crop=(0.9, False),
+    )  # fmt: skip
+    assert json.loads((out / "policy.json").read_text())["train_crop"] == {
+        "area": 0.9, "wrist": False}  # fmt: skip
+    loaded = load_policy(out, num_envs=N)
+    assert loaded.train_crop == (0.9, False)
+    assert loaded.with_options(prev_action="executed").train_crop == (0.9, False)
+    plain = save_policy(
+        tmp / "tc2" / "policy", cfg, params, ACTION_STATS, t5=tmp / "t5", tokenizer="bytes"
+    )
+    assert "train_crop" not in json.loads((plain / "policy.json").read_text())
+    assert load_policy(plain, num_envs=N).train_crop is None
+    with pytest.raises(ValueError, match="train_crop area must be in"):
+        save_policy(
+            tmp / "tc3" / "policy", cfg, params, ACTION_STATS, t5=tmp / "t5",
+            tokenizer="bytes", train_crop=(1.5, True),
+        )  # fmt: skip
+
+
 def test_reference_checkpoint_loads_as_policy(setup):
     tmp, cfg, params, direct, obs = setup
     path = tmp / "0001000.pt"

@@ -107,3 +107,22 @@ def test_flips_and_identity():
     np.testing.assert_array_equal(f("vertical"), img[:, ::-1])
     np.testing.assert_array_equal(f("horizontal"), img[:, :, ::-1])
     np.testing.assert_array_equal(f("rotate180"), np.rot90(img, 2, axes=(1, 2)))
+
+
+def test_crop_wrist_false_crops_the_external_view_alone():
+    """The training pipeline crops the external view only (AugmentConfig.crop_wrist False):
+    with crop_wrist False, view 0 is centre-cropped and resized, view 1 only resized."""
+    R, S = 32, 28
+    img = np.random.default_rng(2).integers(0, 256, (3, 2, R, R, 3), dtype=np.uint8)
+    x = jnp.asarray(img)
+    got = np.asarray(protocol.policy_images(x, 0.9, size=S, crop_wrist=False))
+    both = np.asarray(protocol.policy_images(x, 0.9, size=S))
+    none = np.asarray(protocol.policy_images(x, 1.0, size=S))
+    assert got.shape == (3, 2, S, S, 3)
+    np.testing.assert_array_equal(got[:, 0], both[:, 0])
+    np.testing.assert_array_equal(got[:, 1], none[:, 1])
+    assert np.abs(both[:, 1].astype(int) - none[:, 1]).mean() > 5  # the crop does change it
+    # Flips apply to every view either way.
+    flipped = np.asarray(protocol.policy_images(x, 0.9, "vertical", S, crop_wrist=False))
+    np.testing.assert_array_equal(flipped, np.asarray(protocol.policy_images(
+        jnp.asarray(img[:, :, ::-1]), 0.9, size=S, crop_wrist=False)))  # fmt: skip

@@ -128,6 +128,22 @@ def test_evaluations_render_at_the_demonstrations_side():
     assert evaluation.sim_config(synthetic).image_size is None
 
 
+def test_evaluations_crop_as_training_cropped():
+    """Training crops 0.9 of the external view's area at random places and leaves the wrist
+    view whole (first-hour-gpu's augmentation): evaluations centre-crop the external view
+    as much and leave the wrist view whole, so the field of view is the trained one
+    (uncropped frames are 1 / sqrt(0.9) = 5.4 % wider). Synthetic runs are not cropped."""
+    gpu = C.get_config("first-hour-gpu")
+    aug = gpu.data.augment
+    assert (aug.crop_area, aug.crop_wrist) == (0.9, False)
+    for s in (evaluation.final_sim_config(gpu), evaluation.sim_config(gpu)):
+        assert (s.crop_area, s.crop_wrist) == (0.9, False)
+    synthetic = tiny.train_config("/tmp/x")
+    assert evaluation.train_crop(synthetic) is None
+    s = evaluation.final_sim_config(synthetic)
+    assert (s.crop_area, s.crop_wrist) == (1.0, True)
+
+
 def test_render_size_is_the_recorded_side_of_the_episode_records(tmp_path):
     """Episode records written by the simulator say their camera side (gam_episodes.json,
     source.image_size): a run on them evaluates at that side, whatever ``demos`` says."""
