@@ -136,6 +136,16 @@ def make_policy(args: Args, control, num_envs: int, seed: int = 0):
     return policies.GAMPolicy(policy, control), size, c if args.chunk is None else args.chunk
 
 
+def with_train_crop(cfg, args: Args, train_crop: tuple[float, bool] | None):
+    """``cfg`` (an EvalConfig) with a policy directory's training crop (area, wrist) as its
+    crop, unless the command line set ``--crop-area`` or a protocol other than ``default``
+    (whose crop is part of the protocol); ``--crop-wrist`` still overrides the wrist."""
+    if train_crop is None or args.crop_area is not None or args.protocol != "default":
+        return cfg
+    wrist = train_crop[1] if args.crop_wrist is None else args.crop_wrist
+    return dataclasses.replace(cfg, crop_area=train_crop[0], crop_wrist=wrist)
+
+
 def main(args: Args) -> int:
     from gam_jax.sim import assets, evaluator, report
     from gam_jax.sim.controller import ControlConfig
@@ -175,10 +185,7 @@ def main(args: Args) -> int:
         render = args.render_size
         if render is None:
             render = getattr(inner, "render_size", None) or image_size
-        crop = getattr(inner, "train_crop", None)
-        if crop is not None and args.crop_area is None and args.protocol == "default":
-            wrist = crop[1] if args.crop_wrist is None else args.crop_wrist
-            cfg = dataclasses.replace(cfg, crop_area=crop[0], crop_wrist=wrist)
+        cfg = with_train_crop(cfg, args, getattr(inner, "train_crop", None))
         resize = evaluator.policy_image_size(render, image_size)
         cfg = dataclasses.replace(cfg, chunk=chunk, video_envs=video_envs, image_size=resize)
         from gam_jax.sim.env import BatchedEnv, EnvConfig  # MJX-Warp: a slow import, last

@@ -298,3 +298,24 @@ def test_warp_is_quiet_unless_verbose(tmp_path):
     assert "load on device" not in quiet.stdout + quiet.stderr
     assert "initialized" not in quiet.stdout + quiet.stderr
     assert "load on device" in loud.stdout + loud.stderr
+
+
+def test_evaluate_crops_as_the_policy_directory_says():
+    """launch/evaluate.py takes a policy directory's train_crop under the default protocol;
+    --crop-area, --crop-wrist and the libero protocol's own crop win over it."""
+    from gam_jax.sim.evaluator import EvalConfig
+    from launch import evaluate as ev
+
+    def crop(train_crop, **flags):
+        args = ev.Args(checkpoint="x", **flags)
+        base = EvalConfig.from_protocol(
+            args.protocol, crop_area=args.crop_area, crop_wrist=args.crop_wrist
+        )
+        c = ev.with_train_crop(base, args, train_crop)
+        return c.crop_area, c.crop_wrist
+
+    assert crop(None) == (1.0, True)
+    assert crop((0.9, False)) == (0.9, False)
+    assert crop((0.9, False), crop_wrist=True) == (0.9, True)
+    assert crop((0.9, False), crop_area=0.8) == (0.8, True)
+    assert crop((0.8, False), protocol="libero") == (0.9, True)

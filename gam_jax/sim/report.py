@@ -215,6 +215,7 @@ def evaluate(
             "seed": cfg.seed,
             "wait_steps": cfg.wait_steps,
             "crop_area": cfg.crop_area,
+            "crop_wrist": cfg.crop_wrist,
             "flip": cfg.flip,
         },
         "rates": evaluator.rates(results),
