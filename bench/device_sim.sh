@@ -6,6 +6,7 @@
 #   .whl2/warp.so.xz.part01     the rest (carried by a second call while the machine is warm)
 #   .whl2/robosuite_panda.tar.xz robosuite's Panda + gripper MJCF and meshes (a stub package)
 # Usage: bash bench/device_sim.sh [sizes...]; writes JSON and logs under $OUT.
+#        bash bench/device_sim.sh determinism [sim_determinism.py flags]: the same seeds twice.
 # Two back-to-back `run` calls within the 30 s the machine stays warm. Carried paths do not
 # survive into the next call, so the first copies its chunk to /tmp, where this script
 # also looks:
@@ -29,9 +30,20 @@ set -u
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
-source bench/device_sim_env.sh || exit 1
+# (a CPU rehearsal with MuJoCo installed skips the carried site: PATH=.venv/bin:$PATH)
+python3 -c "import mujoco, warp" 2>/dev/null || source bench/device_sim_env.sh || exit 1
 python3 -c "import jax, mujoco, warp; print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__, 'warp', warp.config.version)" || exit 1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
+if [ "${1:-}" = determinism ]; then
+  # The scripted expert evaluated twice with the same seeds (bench/sim_determinism.py):
+  #   run(carry=[".whl2"], command="bash bench/device_sim.sh determinism")
+  shift
+  export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warp_cache}  # the first hour's kernels, if there
+  timeout ${BENCH_TIMEOUT:-480} python3 bench/sim_determinism.py --episodes ${EPISODES:-10} \
+    --num-envs ${NUM_ENVS:-100} --out "$OUT" "$@" 2>&1 | grep --line-buffered -v "^Module " \
+    | tee "$OUT/run.log"
+  exit "${PIPESTATUS[0]}"
+fi
 SIZES=${*:-16 64 256 1024}
 timeout ${BENCH_TIMEOUT:-480} python3 bench/sim.py --num-envs $SIZES --steps ${STEPS:-32} \
   --out "$OUT/sim_mjx_gpu.json" ${BENCH_ARGS:-} 2>&1 | grep --line-buffered -v "^Module " | tee "$OUT/bench.log"
