@@ -218,10 +218,13 @@ class Checkpoints:
           (step, state, meta, loader) or None.
         """
         for step in reversed(self.steps()):
+            # Before the attempt: a failed read's abandoned siblings may report as soon as
+            # orbax gives up, before this loop learns of the failure.
+            _quiet_abandoned_reads(self.step_dir(step))
             out, error = self._try_restore(step, abstract_state, loader_factory)
             if error is None:
                 return out
-            _quiet_abandoned_reads()
+            gc.collect()  # most of the abandoned reads go now, the rest whenever collected
             aside = self._set_aside(step)
             log.warning(
                 "checkpoint %s does not restore (%s); its files are truncated or corrupt. "
@@ -307,14 +310,29 @@ class _AbandonedReads(logging.Filter):
     tasks end with exceptions nobody retrieves, and asyncio logs each one ("Task exception
     was never retrieved", "Event loop is closed") whenever it is garbage collected, hundreds
     for a large model, long after the one warning of :meth:`Checkpoints.restore_latest` said
-    all there is to say. Installed on asyncio's logger after the first failed restore; it
-    drops only records whose exception passed through orbax's code."""
+    all there is to say. Installed on asyncio's logger before a restore is tried; it drops
+    only records whose exception passed through orbax's code or names a checkpoint
+    directory whose restore was tried (TensorStore's read errors, set on bare futures,
+    carry no Python frames: "Future exception was never retrieved ... Error reading ... at
+    local file DIR/state/")."""
+
+    def __init__(self):
+        super().__init__()
+        self.directories: set[str] = set()
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return not _from_orbax(record.exc_info[1] if record.exc_info else None)
+        return not _abandoned(record.exc_info[1] if record.exc_info else None)
 
 
 _ABANDONED_READS = _AbandonedReads()
+
+
+def _abandoned(exc: BaseException | None) -> bool:
+    """Whether ``exc`` is an abandoned read of a restore that was tried."""
+    if exc is None:
+        return False
+    text = str(exc)
+    return _from_orbax(exc) or any(d in text for d in _ABANDONED_READS.directories)
 
 
 def _from_orbax(exc: BaseException | None) -> bool:
@@ -339,18 +357,19 @@ class _AbandonedReadsHook:
     def __call__(self, unraisable) -> None:
         exc = unraisable.exc_value
         closed_loop = isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"
-        if not (closed_loop or _from_orbax(exc)):
+        if not (closed_loop or _abandoned(exc)):
             self.previous(unraisable)
 
 
-def _quiet_abandoned_reads() -> None:
-    """Installs the two filters above (once); called after a restore failed."""
+def _quiet_abandoned_reads(directory: str | os.PathLike) -> None:
+    """Installs the two filters above (once) and adds ``directory`` (a checkpoint about to
+    be restored) to the ones whose abandoned reads they drop."""
+    _ABANDONED_READS.directories.add(os.path.join(str(directory), ""))  # DIR/: not DIR0
     logger = logging.getLogger("asyncio")
     if _ABANDONED_READS not in logger.filters:
         logger.addFilter(_ABANDONED_READS)
     if not isinstance(sys.unraisablehook, _AbandonedReadsHook):
         sys.unraisablehook = _AbandonedReadsHook(sys.unraisablehook)
-    gc.collect()  # most of those tasks go now, the rest whenever they are collected
 
 
 def abstract(tree, shardings):

@@ -5,6 +5,7 @@ kill written again, SIGTERM leaves a restorable checkpoint, restore onto another
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -115,7 +116,7 @@ def test_truncated_newest_checkpoint_is_skipped(tmp_path, t5_dir):
     assert str(tmp_path / "checkpoints" / "4") in warned[0]
     assert "Error reading" in warned[0] and "pybind11" not in warned[0], warned[0]
     for noise in ("Traceback", "never retrieved", "Event loop is closed", "bound method"):
-        assert noise not in console, noise
+        assert noise not in console, console[max(0, console.find(noise) - 1500) :][:4000]
     assert f"resumed from {tmp_path / 'checkpoints' / '2'} (step 2 of 5)" in rerun
     assert "compiling the train step..." in console and "compiled (and ran step 1) in" in console
     for step in range(1, 5):
@@ -127,6 +128,11 @@ def test_truncated_newest_checkpoint_is_skipped(tmp_path, t5_dir):
     shown = tensorboard_scalars(tmp_path / "tb", "loss")
     assert [s for s, _ in shown] == [1, 2, 3, 4, 5]
     assert [v for _, v in shown] == pytest.approx(second["losses"], rel=1e-6)
+    # The input wait is part of each logged window's wall time (one window per step here).
+    waits = dict(tensorboard_scalars(tmp_path / "tb", "data_wait_ms"))
+    steps_ms = dict(tensorboard_scalars(tmp_path / "tb", "step_ms"))
+    assert sorted(waits) == [1, 2, 3, 4, 5]
+    assert all(0 <= waits[s] <= steps_ms[s] + 1e-3 for s in waits), (waits, steps_ms)
 
 
 def test_set_aside_checkpoints_are_pruned_to_the_newest(tmp_path):
@@ -185,18 +191,31 @@ def test_abandoned_orbax_reads_are_not_reported_after_a_failed_restore():
     handler.emit = records.append
     logger = logging.getLogger("asyncio")
     logger.addHandler(handler)
+
+    def bare_future_failing(text):  # TensorStore's errors: set on a future, no frames
+        loop = asyncio.new_event_loop()
+        fut = loop.create_future()
+        fut.set_exception(ValueError(text))
+        loop.close()
+        return fut
+
     try:
-        ckpt_lib._quiet_abandoned_reads()
+        ckpt_lib._quiet_abandoned_reads(os.path.join(os.sep, "ckpt", "4"))
         orbax_file = os.path.join(os.sep, "site-packages", "orbax", "checkpoint", "x.py")
         for name in (orbax_file, "/elsewhere/mine.py"):
             task = task_failing_in(name)
             del task
             gc.collect()
+        for d in ("4", "40"):  # the restored checkpoint's read errors only, not 40's
+            fut = bare_future_failing(f'Error reading "x" at local file "/ckpt/{d}/state/"')
+            del fut
+            gc.collect()
     finally:
         logger.removeHandler(handler)
     shown = [r for r in records if "never retrieved" in r.getMessage()]
-    assert len(shown) == 1
+    assert len(shown) == 2
     assert "mine.py" in "".join(traceback.format_exception(*shown[0].exc_info))
+    assert "/ckpt/40/state/" in str(shown[1].exc_info[1])
 
 
 def test_abandoned_reads_finishing_on_a_closed_loop_are_not_reported():
@@ -224,7 +243,7 @@ def test_abandoned_reads_finishing_on_a_closed_loop_are_not_reported():
     saved = sys.unraisablehook
     sys.unraisablehook = lambda u: seen.append(repr(u.exc_value))
     try:
-        ckpt_lib._quiet_abandoned_reads()
+        ckpt_lib._quiet_abandoned_reads(os.path.join(os.sep, "ckpt", "4"))
         LateRead(True)
         LateRead(False)
     finally:
