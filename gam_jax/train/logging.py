@@ -118,7 +118,7 @@ class Reporter:
 def console_values(values: dict[str, float]) -> dict[str, str]:
     """The scalars the console shows, formatted: losses (4 digits) then speed (3)."""
     shown = {k: f"{values[k]:.4g}" for k in CONSOLE if k in values}
-    for k in ("samples_per_s", "step_ms", "mfu"):
+    for k in ("samples_per_s", "step_ms", "data_wait_ms", "mfu"):
         if k in values:
             shown[k] = f"{values[k]:.3g}"
     return shown

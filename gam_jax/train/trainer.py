@@ -255,6 +255,9 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
     seen = np.zeros(len(getattr(loader, "names", [])) or 1, np.int64)
     step = start
     t_last, step_last = time.time(), start
+    # Seconds blocked in next(loader) since the last log: near step_ms when the input
+    # pipeline is the bottleneck, near 0 when the accelerator is (dispatch is asynchronous).
+    t_wait = 0.0
     stopped = None
 
     def meta_for(s: int) -> dict:
@@ -323,7 +326,9 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
                 del old
         while step < cfg.steps:
             try:
+                t_next = time.perf_counter()
                 host = next(loader)
+                t_wait += time.perf_counter() - t_next
             except Exception:
                 # A signal to the whole process group can also end the loader's worker
                 # processes (e.g. a data library that does not shield them). The state
@@ -357,11 +362,14 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
             if step % cfg.log.every == 0 or step == cfg.steps:
                 m = drain()
                 now = time.time()
-                dt = (now - t_last) / max(1, step - step_last)
+                steps_logged = step - step_last
+                dt = (now - t_last) / max(1, steps_logged)
                 t_last, step_last = now, step
                 m.pop("finite", None)
                 m.pop("step", None)
                 m["step_ms"] = 1e3 * dt
+                m["data_wait_ms"] = 1e3 * t_wait / max(1, steps_logged)
+                t_wait = 0.0
                 m["samples_per_s"] = cfg.batch_size / dt
                 peak = flops_lib.peak_flops(jax.devices()[0])
                 if peak:
