@@ -82,7 +82,7 @@ def apply(batch: dict, cfg) -> dict:
         views.append(xv.reshape(B, F, *xv.shape[1:]))
     out["images"] = A.to_uint8(jnp.stack(views, axis=2), JNP)
     if "depth" in batch and cfg.rotation_deg > 0:
-        d, m = batch["depth"], batch["depth_mask"]
+        d, m = jnp.asarray(batch["depth"]), jnp.asarray(batch["depth_mask"])
         H = d.shape[1]
         stack = jnp.stack([d[:, :, 0] * m[:, :, 0], m[:, :, 0].astype(jnp.float32)], -1)
         stack = rotate(stack.reshape(B * H, *stack.shape[2:]), jnp.repeat(batch["aug_angle"], H))

@@ -434,8 +434,8 @@ def _demo() -> TrainConfig:
 def _first_hour_gpu() -> TrainConfig:
     """The demo loop sized for one GPU and one 10-minute call, from scratch (no DA3
     weights): everything but DA3's patch embedding and block 0 trains (split layer 0), 84
-    px, 400 demonstrations, batch 64, 3000 steps, 10 evaluation episodes per task and suite.
-    docs/training.md ("The first hour") says why."""
+    px, 400 demonstrations, batch 64, 2000 steps at lr 1e-3, 10 evaluation episodes per
+    task and suite. docs/training.md ("The first hour") says why."""
     demo = _demo()
     model = gam.get_config("gam-small", image_size=84, history=2, chunk=8)
     bb = dataclasses.replace(model.backbone, split_layer=0)
@@ -446,13 +446,15 @@ def _first_hour_gpu() -> TrainConfig:
     # and interleave are tf.data's and unused here). Worker processes, not threads: a sample
     # (6 frames, 4 depth maps at 84 px) costs ~9 CPU ms of numpy decoding and augmentation
     # on this project's CPU (bench/NOTES.md), 3000 steps of 64 in ~3 minutes need ~1070
-    # samples/s, more than one interpreter's threads give under the GIL; 8 workers of 2
-    # reader threads each leave half of the device's 16 cores to JAX and the simulator.
+    # samples/s, more than one interpreter's threads give under the GIL. On an H200 8
+    # workers gave 405-430 samples/s (bench/NOTES.md, 2026-12-24): 12 now, and the rotation
+    # and colour jitter (~1/3 of a sample's CPU) run in the jitted step (on_device).
     data = dataclasses.replace(
         demo.data,
         data_dir="runs/first_hour_records",
         backend="grain",
-        grain_workers=8,
+        grain_workers=12,
+        augment=dataclasses.replace(demo.data.augment, on_device=True),
         shuffle_buffer=5000,
         episode_buffer=32,
         interleave=16,
@@ -466,11 +468,15 @@ def _first_hour_gpu() -> TrainConfig:
         model=model,
         data=with_model_geometry(data, model),
         batch_size=64,
-        steps=3000,
-        # One learning rate for everything: all of it starts from random weights.
+        # What one call has time for after the demonstrations (bench/NOTES.md, 2026-12-24:
+        # 1600 steps took 375 s at ~420 samples/s).
+        steps=2000,
+        # One learning rate for everything: all of it starts from random weights. 1e-3: on
+        # the CPU's shrunk recipe it led 3e-4 at every step of 300 (action loss 0.328 vs
+        # 0.370 at step 250), and 1600 steps at 1e-3 gave the first success on the GPU.
         optim=dataclasses.replace(
             demo.optim,
-            lr=3e-4,
+            lr=1e-3,
             lr_mult_predictor=1.0,
             lr_mult_action_head=1.0,
             schedule="cosine",
@@ -478,7 +484,9 @@ def _first_hour_gpu() -> TrainConfig:
             final_lr_fraction=0.05,
             weight_decay=0.01,
         ),
-        checkpoint=CheckpointConfig(every=1000, keep=1),
+        # Only the last step (or a signal's) is saved: a periodic checkpoint + policy
+        # directory cost ~30 s of the call's training time.
+        checkpoint=CheckpointConfig(every=2000, keep=1),
         log=LogConfig(every=50, depth_image_every=1000),
         eval=EvalConfig(
             final=True, final_episodes=10, num_envs=200, final_video_envs=16, final_video_size=128

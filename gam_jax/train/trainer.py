@@ -176,8 +176,13 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
     target = abstract_state(cfg, optimizer, mesh)
     state_shardings = jax.tree_util.tree_map(lambda x: x.sharding, target)
     batch_sh = shard_lib.batch_sharding(mesh)
+    # Data made with AugmentConfig.on_device: the step rotates and jitters on the device.
+    augment = cfg.data.augment if cfg.source == "rlds" and cfg.data.augment.on_device else None
     step_fn = jit_step(
-        make_step(cfg.model, optimizer, mesh), state_shardings, batch_sh, shard_lib.replicated(mesh)
+        make_step(cfg.model, optimizer, mesh, augment=augment),
+        state_shardings,
+        batch_sh,
+        shard_lib.replicated(mesh),
     )
     exact_data = cfg.source == "rlds" and cfg.data.resume == "exact"
     ckpts = ckpt_lib.Checkpoints(workdir, cfg.checkpoint, with_data=exact_data)
@@ -398,6 +403,10 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
         signals.restore()
         reporter.close()
         ckpts.close()
+        # Grain's worker processes would go on prefetching through a final evaluation.
+        close = getattr(loader, "close", None)
+        if close is not None:
+            close()
 
     summary = {
         "workdir": str(workdir),

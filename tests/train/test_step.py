@@ -78,3 +78,62 @@ def test_skip_mode_counts_and_continues(tmp_path, monkeypatch, t5_dir):
     out = train(cfg)
     assert out["step"] == 3 and out["skipped_updates"] == 1
     assert np.isnan(out["losses"][1]) and np.isfinite(out["losses"][2])
+
+
+@pytest.mark.slow  # two compiles of the tiny step, ~60 s
+def test_on_device_augmentation_happens_inside_the_step():
+    """Data made with AugmentConfig.on_device carries its draws (aug_angle, aug_jitter): the
+    step applies jit_augment.apply before the loss (the same loss as applying it outside),
+    the draws change the loss, and a step without the AugmentConfig refuses such a batch."""
+    from gam_jax.data import jit_augment
+    from gam_jax.data.augment import AugmentConfig
+    from gam_jax.models.gam.synthetic import random_batch
+    from gam_jax.train.step import make_step, model_batch
+
+    cfg = tiny.train_config("/tmp/unused", depth_loss=True)
+    model = GAM(cfg.model)
+    params = model.init(jax.random.key(0))
+    labels = state_lib.trainable_labels(params, cfg.model)
+    opt = optim.make(cfg.optim, labels, cfg.steps)
+    state = state_lib.create(params, cfg.model, opt, jax.random.key(1), "float32")
+    batch = model_batch(random_batch(cfg.model, 2, seed=3), cfg.model)
+    B, F, V = batch["images"].shape[:3]
+    rng = np.random.default_rng(4)
+    drawn = {
+        **batch,
+        "aug_angle": np.float32([4.0, -3.0]),
+        "aug_jitter": rng.random((B, F, V, 4), dtype=np.float32),
+    }
+    aug = AugmentConfig(image_size=cfg.model.image_size, on_device=True)
+    loss = lambda step, b: float(step(state, b)[1]["loss"])  # noqa: E731
+    without = jax.jit(make_step(cfg.model, opt))  # one compile for both batches below
+    inside = loss(jax.jit(make_step(cfg.model, opt, augment=aug)), drawn)
+    outside = loss(without, jit_augment.apply(drawn, aug))
+    plain = loss(without, batch)
+    # Fused inside the step's jit, a few pixels may round to the other uint8 level.
+    assert inside == pytest.approx(outside, rel=2e-5)
+    assert abs(inside - plain) > 1e-3 * abs(plain), (inside, plain)
+    with pytest.raises(ValueError, match="no AugmentConfig"):
+        loss(without, drawn)
+
+
+def test_model_batch_keeps_the_draws_and_a_plain_step_refuses_them():
+    """The draws of an on-device augmentation reach the step (model_batch keeps them), and a
+    step made without the AugmentConfig refuses them at trace time instead of training on
+    unaugmented frames."""
+    from gam_jax.models.gam.synthetic import random_batch
+    from gam_jax.train.step import AUG_KEYS, make_step, model_batch
+
+    cfg = tiny.train_config("/tmp/unused")
+    b = random_batch(cfg.model, 2, seed=0)
+    b["aug_angle"], b["aug_jitter"] = np.zeros(2, np.float32), np.zeros((2, 1, 1, 4), np.float32)
+    b["_episode"] = np.zeros(2)
+    kept = model_batch(b, cfg.model)
+    assert AUG_KEYS <= set(kept) and "_episode" not in kept
+    shapes = GAM(cfg.model).param_shapes()
+    opt = optim.make(cfg.optim, state_lib.trainable_labels(shapes, cfg.model), cfg.steps)
+    st = jax.eval_shape(
+        lambda p: state_lib.create(p, cfg.model, opt, jnp.zeros(2, jnp.uint32), "float32"), shapes
+    )
+    with pytest.raises(ValueError, match="no AugmentConfig"):
+        jax.eval_shape(make_step(cfg.model, opt), st, kept)
