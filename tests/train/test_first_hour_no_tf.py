@@ -94,5 +94,9 @@ def test_first_hour_preset_without_tensorflow(tmp_path):
     # by libraries that go on without it are allowed (etils.epath, under orbax, calls
     # find_spec("tensorflow") once per process to pick its file backend).
     lines = log.read_text().splitlines() if log.exists() else []
-    ours = [ln for ln in lines if str(ROOT) in ln.split()[-1] or "<string>" in ln.split()[-1]]
+
+    def ours_at(where: str) -> bool:  # the repository's files, not its .venv's libraries
+        return (str(ROOT) in where and "site-packages" not in where) or "<string>" in where
+
+    ours = [ln for ln in lines if ours_at(ln.split()[-1])]
     assert not ours, lines
