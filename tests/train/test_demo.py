@@ -61,8 +61,10 @@ def test_pretrain_with_no_arguments_runs_the_demo(tmp_path):
     # The table: a header with both suites, a row per task, the means as printed numbers.
     lines = out.splitlines()
     header = [i for i, line in enumerate(lines) if line.split() == ["task", "nominal", "camera:3"]]
-    assert header, out[-3000:]
-    lines = lines[header[-1] :]  # the demonstrations printed per-task lines of their own
+    # Two tables follow the demonstrations' own per-task lines: the success rates, then
+    # their 95 % intervals under the same header.
+    assert len(header) >= 2, out[-3000:]
+    lines = lines[header[-2] : header[-1]]
     mean = next(line.split()[2:] for line in lines if line.startswith("all tasks"))
     assert mean == [f"{100 * s['success_rate']:.0f}%" for s in suites.values()]
     for name in tasks.TASK_NAMES:
