@@ -68,8 +68,10 @@ def test_evaluate_command_line(tmp_path):
     assert report["num_envs"] == 4
     assert report["per_task"]["lift_can"]["mean_length"] == tasks.TASKS["lift_can"].max_steps
     assert (out / "rollouts.mp4").stat().st_size > 1000
-    png = np.asarray(Image.open(out / "rollouts.png").convert("RGB"))
-    assert png.shape == (2 * 20, 2 * 20, 3)  # 4 tiles of 16 px + 2 px frames, 2 x 2
+    big = np.asarray(Image.open(out / "rollouts.png").convert("RGB"))
+    f = -(-800 // 40)  # the still is enlarged by whole factors to >= 800 px (STILL_MIN_WIDTH)
+    assert big.shape == (40 * f, 40 * f, 3)  # 4 tiles of 16 px + 2 px frames, 2 x 2
+    png = big[::f, ::f]
     tiles = [
         png[r * 20 + 2 : r * 20 + 18, c * 20 + 2 : c * 20 + 18] for r in (0, 1) for c in (0, 1)
     ]
