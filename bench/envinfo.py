@@ -150,3 +150,12 @@ def write_record(path: str | None, record: dict) -> None:
     if path:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         Path(path).write_text(json.dumps(record, indent=1, default=str))
+
+
+def sim_versions() -> dict:
+    """MuJoCo, Warp, JAX and the device of a simulator benchmark's record (after the
+    environment is built: :func:`gam_jax.sim.evaluator.environment_info` asks Warp)."""
+    from gam_jax.sim import evaluator
+
+    info = evaluator.environment_info()
+    return {k: info[k] for k in ("mujoco", "warp", "jax", "device")}

@@ -181,7 +181,7 @@ def predicted_batch_s(w: dict, limit: int, chunk: int, video: bool) -> float:
 
 def build_env(args, run: Stages, rec: dict, num_envs: int, image_size: int):
     with run.stage("env", rec):
-        from gam_jax.sim import assets, evaluator
+        from gam_jax.sim import assets
         from gam_jax.sim.controller import ControlConfig
         from gam_jax.sim.env import BatchedEnv, EnvConfig
         from gam_jax.sim.scene import SceneConfig
@@ -201,8 +201,7 @@ def build_env(args, run: Stages, rec: dict, num_envs: int, image_size: int):
             video_envs=min(args.video_envs, num_envs),
             video_size=args.video_size,
         )
-        info = evaluator.environment_info()
-        rec["sim_versions"] = {k: info[k] for k in ("mujoco", "warp", "jax", "device")}
+        rec["sim_versions"] = envinfo.sim_versions()
     return env, control
 
 

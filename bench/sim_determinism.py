@@ -100,8 +100,7 @@ def main(argv=None) -> int:
 
         assets.robosuite_assets()
         env = BatchedEnv(EnvConfig(depth=False), num_envs=num_envs, render=False)
-        info = evaluator.environment_info()
-        rec["sim_versions"] = {k: info[k] for k in ("mujoco", "warp", "jax", "device")}
+        rec["sim_versions"] = envinfo.sim_versions()
         rec["num_envs"] = num_envs
     runs = []
     for i in range(args.repeats):
