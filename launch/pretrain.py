@@ -90,7 +90,7 @@ def demo_data_missing(cfg, root: Path) -> bool:
     only once their ``gam_episodes.json`` is written (make_demos resumes a part-written
     dataset, so a run cut during the demonstrations picks up where it stopped)."""
     base = root / "gam_sim"
-    if cfg.data.backend != "grain":
+    if not cfg.data.reads_episode_records:
         return not base.exists()
     from gam_jax.data import episode_record as er
     from gam_jax.utils.cli import UserError
@@ -99,8 +99,8 @@ def demo_data_missing(cfg, root: Path) -> bool:
         return False
     if any(base.glob("*/dataset_info.json")):
         raise UserError(
-            f"{base} holds an RLDS dataset, but --data.backend grain reads episode records: "
-            f"point --data.data-dir at another directory (the demonstrations are then written "
+            f"{base} holds an RLDS dataset, but --data.backend {cfg.data.backend} reads "
+            f"episode records: point --data.data-dir at another directory (the demonstrations are then written "
             f"there as records), convert it with launch/convert_arrayrecord.py, or use "
             f"--data.backend tfds"
         )
@@ -128,7 +128,7 @@ def demo_command(cfg, root: Path) -> list[str]:
         "--suite",
         demos.suite,
     ]
-    if cfg.data.backend == "grain":
+    if cfg.data.reads_episode_records:
         cmd += ["--no-rlds", "--arrayrecord", str(root)]
     return cmd
 
@@ -163,7 +163,7 @@ def ensure_demo_data(cfg) -> bool:
         check_demo_convention(root)
         return False
     cmd = demo_command(cfg, root)
-    kind = "episode records" if cfg.data.backend == "grain" else "RLDS"
+    kind = "episode records" if cfg.data.reads_episode_records else "RLDS"
     progress(
         f"demonstrations: no dataset gam_sim in {root}: writing expert demonstrations "
         f"({kind})\n  {' '.join(cmd)}"

@@ -91,15 +91,24 @@ def decode_rgb(s: bytes) -> np.ndarray:
     return simplejpeg.decode_jpeg(s, colorspace="RGB", fastdct=True, fastupsample=False)
 
 
-def decode_depth(s: bytes) -> np.ndarray:
-    """uint16 PNG in millimetres -> (h, w) float32 metres (0 = invalid)."""
+def decode_depth_mm(s: bytes) -> np.ndarray:
+    """uint16 PNG -> (h, w) its values, millimetres (0 = invalid)."""
     from PIL import Image
 
     with Image.open(io.BytesIO(s)) as im:
         mm = np.asarray(im)
-    if mm.ndim == 3:
-        mm = mm[..., 0]
+    return mm[..., 0] if mm.ndim == 3 else mm
+
+
+def mm_to_metres(mm):
+    """Millimetres (any integer array, numpy or jax) -> float32 metres, the one rounding
+    both the host and the device backend use."""
     return mm.astype(np.float32) / np.float32(1000.0)
+
+
+def decode_depth(s: bytes) -> np.ndarray:
+    """uint16 PNG in millimetres -> (h, w) float32 metres (0 = invalid)."""
+    return mm_to_metres(decode_depth_mm(s))
 
 
 def jpeg_round_trip(img: np.ndarray, quality: int) -> np.ndarray:

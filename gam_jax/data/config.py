@@ -14,7 +14,9 @@ from gam_jax.data.registry import MAGIC_SOUP_PLUS_MINUS
 from gam_jax.data.window import WindowConfig
 
 ON_BAD = ("error", "skip")
-BACKENDS = ("tfds", "grain")
+BACKENDS = ("tfds", "grain", "device")
+# The backends that read our episode records in ArrayRecord (no TensorFlow).
+RECORD_BACKENDS = ("grain", "device")
 DEPTH = ("auto", "always", "never")
 
 
@@ -117,7 +119,10 @@ class DataConfig:
       backend: ``"tfds"``, the tf.data graph over TFRecord RLDS (needs TensorFlow), or
         ``"grain"``, Grain over our episode records in ArrayRecord
         (``launch/convert_arrayrecord.py``; no TensorFlow; ``data_dir`` then holds the
-        converted datasets). Same samples; see docs/data.md for which to use when.
+        converted datasets), or ``"device"``, the same episode records decoded once into
+        accelerator memory and cropped and resized inside ``jit`` (a dataset that fits
+        there, one process, needs ``augment.on_device``: :mod:`gam_jax.data.device_loader`).
+        Same samples; see docs/data.md for which to use when.
       grain_workers: with the grain backend, worker processes that decode and augment
         (0: in the loading process's threads).
       grain_group: with grain workers, consecutive samples a worker stacks and sends to
@@ -147,6 +152,11 @@ class DataConfig:
     grain_workers: int = 0
     grain_group: int = 16
 
+    @property
+    def reads_episode_records(self) -> bool:
+        """Whether the backend reads episode records (ArrayRecord), not TFRecord RLDS."""
+        return self.backend in RECORD_BACKENDS
+
     def __post_init__(self):
         if self.batch_size < 1:
             raise ValueError(f"DataConfig.batch_size must be >= 1, got {self.batch_size}")
@@ -161,6 +171,11 @@ class DataConfig:
             raise ValueError(f"DataConfig.resume must be 'exact' or 'reseed', got {self.resume!r}")
         if self.backend not in BACKENDS:
             raise ValueError(f"DataConfig.backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.backend == "device" and not self.augment.on_device:
+            raise ValueError(
+                "DataConfig.backend='device' leaves rotation and colour jitter to the train "
+                "step: set augment.on_device=True (--data.augment.on-device)"
+            )
         if self.grain_workers < 0:
             raise ValueError(f"DataConfig.grain_workers must be >= 0, got {self.grain_workers}")
         if self.grain_group < 1:

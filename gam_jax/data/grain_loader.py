@@ -24,7 +24,7 @@ from pathlib import Path
 
 from gam_jax.data import grain_pipeline
 from gam_jax.data.grain_pipeline import GrainPipeline
-from gam_jax.data.loader import Loader, reseed
+from gam_jax.data.loader import Loader, at_step
 
 STATE_FILE = "grain_state.json"
 # Arrays smaller than this travel pickled in the queue message rather than in a shared-memory
@@ -194,11 +194,12 @@ def loader_for_step(
     cfg, step: int = 0, *, process_index: int = 0, process_count: int = 1, **kw
 ) -> GrainLoader:
     """As :func:`gam_jax.data.loader.loader_for_step`, for the grain backend."""
-    seed = cfg.seed if step == 0 else reseed(cfg.seed, step, process_index)
-    loader = GrainLoader(
-        grain_pipeline.build(
-            cfg, process_index=process_index, process_count=process_count, seed=seed, **kw
-        )
+    return at_step(
+        GrainLoader,
+        grain_pipeline.build,
+        cfg,
+        step,
+        process_index=process_index,
+        process_count=process_count,
+        **kw,
     )
-    loader.step = step
-    return loader

@@ -1,9 +1,11 @@
-"""Host batches -> global device arrays: the only place the data package touches JAX.
+"""Host batches -> global device arrays.
 
 Each process loads its own part of the global batch (``DataConfig.batch_size`` =
 global batch / process count); :func:`to_global` stitches the per-process numpy
 batches into global ``jax.Array`` s with ``jax.make_array_from_process_local_data``.
 Text (``language``) stays on the host: the trainer maps it to T5 embeddings first.
+Arrays already on a device (the device backend's frames, one process) are moved into
+the sharding as they are.
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ def to_global(batch: Mapping[str, Any], sharding, *, host_only=HOST_ONLY) -> dic
     for key, value in batch.items():
         if key in host_only:
             out[key] = value
+        elif isinstance(value, jax.Array):
+            out[key] = jax.device_put(value, sharding)
         else:
             out[key] = jax.make_array_from_process_local_data(sharding, value)
     return out

@@ -177,13 +177,21 @@ def reseed(seed: int, step: int, process_index: int) -> int:
     return derive_seed(seed, "reseed", step, process_index)
 
 
+def at_step(loader_cls, build_fn, cfg, step: int, *, process_index: int, process_count: int, **kw):
+    """``loader_cls(build_fn(cfg, ...))`` for a (re)start at ``step``, any backend: the
+    plain seed at 0, a derived one after (:func:`reseed`)."""
+    seed = cfg.seed if step == 0 else reseed(cfg.seed, step, process_index)
+    loader = loader_cls(
+        build_fn(cfg, process_index=process_index, process_count=process_count, seed=seed, **kw)
+    )
+    loader.step = step
+    return loader
+
+
 def loader_for_step(
     cfg, step: int = 0, *, process_index: int = 0, process_count: int = 1, **kw
 ) -> Loader:
     """A loader for a (re)start at ``step``: the plain seed at 0, a derived one after."""
-    seed = cfg.seed if step == 0 else reseed(cfg.seed, step, process_index)
-    loader = Loader(
-        build(cfg, process_index=process_index, process_count=process_count, seed=seed, **kw)
+    return at_step(
+        Loader, build, cfg, step, process_index=process_index, process_count=process_count, **kw
     )
-    loader.step = step
-    return loader

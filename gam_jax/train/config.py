@@ -434,25 +434,24 @@ def _demo() -> TrainConfig:
 def _first_hour_gpu() -> TrainConfig:
     """The demo loop sized for one GPU and one 10-minute call, from scratch (no DA3
     weights): everything but DA3's patch embedding and block 0 trains (split layer 0), 84
-    px, 400 demonstrations, batch 64, 2000 steps at lr 1e-3, 10 evaluation episodes per
-    task and suite. docs/training.md ("The first hour") says why."""
+    px, 400 demonstrations decoded into the accelerator's memory (the device data backend),
+    batch 64, 4000 steps at lr 1e-3, 10 evaluation episodes per task and suite.
+    docs/training.md ("The first hour") says why."""
     demo = _demo()
     model = gam.get_config("gam-small", image_size=84, history=2, chunk=8)
     bb = dataclasses.replace(model.backbone, split_layer=0)
     model = model.replace(backbone=bb, predictor=demo.model.predictor)
-    # The grain backend: the GPU device image has no TensorFlow, so the demonstrations are
-    # written as episode records (make_demos --no-rlds --arrayrecord) and read by Grain.
-    # Its shuffle is global over the index of every sample (shuffle_buffer, episode_buffer
-    # and interleave are tf.data's and unused here). Worker processes, not threads: a sample
-    # (6 frames, 4 depth maps at 84 px) costs ~9 CPU ms of numpy decoding and augmentation
-    # on this project's CPU (bench/NOTES.md), 3000 steps of 64 in ~3 minutes need ~1070
-    # samples/s, more than one interpreter's threads give under the GIL. On an H200 8
-    # workers gave 405-430 samples/s (bench/NOTES.md, 2026-12-24): 12 now, and the rotation
-    # and colour jitter (~1/3 of a sample's CPU) run in the jitted step (on_device).
+    # The device backend: the GPU image has no TensorFlow, so the demonstrations are
+    # written as episode records (make_demos --no-rlds --arrayrecord); their ~60k steps
+    # (~5.5 GB decoded with depth) are decoded once into the GPU's memory and each batch is
+    # cropped and resized there (gam_jax/data/device_loader.py). With the grain backend's
+    # host decoding (~9 CPU ms a sample here) an H200 trained at 405-430 samples/s with 8
+    # workers (bench/NOTES.md, 2026-12-24), data-bound; `--data.backend grain` still runs
+    # this preset that way (12 workers, rotation and colour jitter in the jitted step).
     data = dataclasses.replace(
         demo.data,
         data_dir="runs/first_hour_records",
-        backend="grain",
+        backend="device",
         grain_workers=12,
         augment=dataclasses.replace(demo.data.augment, on_device=True),
         shuffle_buffer=5000,
@@ -468,9 +467,9 @@ def _first_hour_gpu() -> TrainConfig:
         model=model,
         data=with_model_geometry(data, model),
         batch_size=64,
-        # What one call has time for after the demonstrations (bench/NOTES.md, 2026-12-24:
-        # 1600 steps took 375 s at ~420 samples/s).
-        steps=2000,
+        # What one call should have time for after the demonstrations once the input is
+        # off the host (the grain backend's 1600 steps took 375 s at ~420 samples/s).
+        steps=4000,
         # One learning rate for everything: all of it starts from random weights. 1e-3: on
         # the CPU's shrunk recipe it led 3e-4 at every step of 300 (action loss 0.328 vs
         # 0.370 at step 250), and 1600 steps at 1e-3 gave the first success on the GPU.
@@ -486,7 +485,7 @@ def _first_hour_gpu() -> TrainConfig:
         ),
         # Only the last step (or a signal's) is saved: a periodic checkpoint + policy
         # directory cost ~30 s of the call's training time.
-        checkpoint=CheckpointConfig(every=2000, keep=1),
+        checkpoint=CheckpointConfig(every=4000, keep=1),
         log=LogConfig(every=50, depth_image_every=1000),
         eval=EvalConfig(
             final=True, final_episodes=10, num_envs=200, final_video_envs=16, final_video_size=128

@@ -4,7 +4,8 @@ Each process loads ``batch_size / process_count`` samples per step from its own 
 every dataset, through the backend ``DataConfig.backend`` names: ``"tfds"``
 (:func:`gam_jax.data.pipeline.build`, tf.data over TFRecord RLDS) or ``"grain"``
 (:func:`gam_jax.data.grain_pipeline.build`, Grain over episode records in ArrayRecord,
-no TensorFlow); both loaders have the same interface and checkpoint the same way. Resume follows ``DataConfig.resume``:
+no TensorFlow) or ``"device"`` (:mod:`gam_jax.data.device_loader`, those records decoded
+once into accelerator memory); the loaders have the same interface and checkpoint the same way. Resume follows ``DataConfig.resume``:
 ``exact`` restores the iterator from the checkpoint, ``reseed`` rebuilds it from (seed,
 step, process). The normalisation statistics come from the data's cache on a fresh start
 and from the checkpoint on a resume, so a run never changes its normalisation midway.
@@ -84,7 +85,10 @@ def make_loader(
     if cfg.source == "synthetic":
         return SyntheticLoader(cfg, bs, process_index, step, process_count)
     data_cfg = dataclasses.replace(cfg.data, batch_size=bs)
-    if data_cfg.backend == "grain":
+    if data_cfg.backend == "device":
+        from gam_jax.data.device_loader import DeviceLoader as Loader
+        from gam_jax.data.device_loader import build, loader_for_step
+    elif data_cfg.backend == "grain":
         from gam_jax.data.grain_loader import GrainLoader as Loader
         from gam_jax.data.grain_loader import loader_for_step
         from gam_jax.data.grain_pipeline import build
@@ -109,7 +113,7 @@ def check_datasets(cfg: TrainConfig) -> None:
     """The mixture's datasets exist, open, and their groups have weights (DataError
     otherwise); cheap: metadata files only, no statistics. Through the backend that will
     read them: the tf.data check imports TensorFlow, which the grain backend must not."""
-    if cfg.data.backend == "grain":
+    if cfg.data.reads_episode_records:
         from gam_jax.data.grain_pipeline import open_sources
 
         open_sources(cfg.data)  # each dataset's gam_episodes.json (statistics included)

@@ -124,7 +124,7 @@ def render_size(cfg: TrainConfig) -> int:
 
 def _recorded_image_size(cfg: TrainConfig) -> int | None:
     """``source.image_size`` of the evaluation dataset's episode records, if it has one."""
-    if cfg.data.backend != "grain":
+    if not cfg.data.reads_episode_records:
         return None
     from gam_jax.data import episode_record as er
     from gam_jax.data.errors import DataError

@@ -1,7 +1,7 @@
 """The first-hour recipe without TensorFlow: ``launch/pretrain.py --preset first-hour-gpu`` at
 the smallest size in a subprocess where ``import tensorflow`` fails (``bench/no_tensorflow``'s
 sitecustomize hides it from every process of the run, make_demos' included), as on the GPU
-device image: demonstrations written as episode records, training through the grain backend,
+device image: demonstrations written as episode records, training through the device backend,
 the final MJX evaluation, then ``bench/first_hour.py``'s records. Several minutes on 2 cores
 (Warp's CPU kernels, XLA compiles of the step and the policy): marked slow."""
 
@@ -70,7 +70,7 @@ def test_first_hour_preset_without_tensorflow(tmp_path):
     assert list(data.glob("gam_sim/*/gam_episodes.json")), sorted(map(str, data.rglob("*")))
     assert not list(data.rglob("*.tfrecord*")) and not list(data.rglob("dataset_info.json"))
     cfg = json.loads((work / "config.json").read_text())
-    assert cfg["data"]["backend"] == "grain" and cfg["name"] == "first-hour-gpu"
+    assert cfg["data"]["backend"] == "device" and cfg["name"] == "first-hour-gpu"
     summary = json.loads((work / "summary.json").read_text())
     assert summary["step"] == 2 and summary["stopped"] is None
     suites = json.loads((work / "eval" / "report.json").read_text())["suites"]
@@ -89,7 +89,7 @@ def test_first_hour_preset_without_tensorflow(tmp_path):
     recs = json.loads(rec_path.read_text())
     assert [r["suite"] for r in recs] == ["nominal", "camera"]
     assert [r["success_rate"] for r in recs] == [s["success_rate"] for s in suites.values()]
-    assert all(r["data_backend"] == "grain" and "missing" not in r for r in recs)
+    assert all(r["data_backend"] == "device" and "missing" not in r for r in recs)
     # None of this repository's code asked for TensorFlow in any process of the run. Probes
     # by libraries that go on without it are allowed (etils.epath, under orbax, calls
     # find_spec("tensorflow") once per process to pick its file backend).

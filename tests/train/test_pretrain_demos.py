@@ -1,6 +1,7 @@
 """launch/pretrain.py's demonstration stage writes the format the data backend reads: RLDS
-for tfds (the demo preset), episode records without TensorFlow for grain (first-hour-gpu);
-when the dataset counts as present; the error for an RLDS set where records are wanted."""
+for tfds (the demo preset), episode records without TensorFlow for grain and device
+(first-hour-gpu); when the dataset counts as present; the error for an RLDS set where
+records are wanted."""
 
 import dataclasses
 import sys
@@ -18,7 +19,8 @@ import pretrain  # noqa: E402
 
 
 def test_presets_pick_their_backend():
-    assert get_config("first-hour-gpu").data.backend == "grain"
+    assert get_config("first-hour-gpu").data.backend == "device"
+    assert get_config("first-hour-gpu").data.reads_episode_records
     assert get_config("demo").data.backend == "tfds"
 
 

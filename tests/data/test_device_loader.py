@@ -1,0 +1,149 @@
+"""The device backend gives the grain backend's samples, drawn on the device.
+
+For the batch of a step, every sample is rebuilt through the grain backend's own
+functions (``window_np.window`` of the episode record, then ``decode_np.decode_sample``
+with the generator the device loader drew that sample's augmentation from) and compared
+array for array: the crop, the bicubic / bilinear resize, the depth and its mask, the
+intrinsics, the draws handed to the train step.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from gam_jax.data import decode_np, device_loader, window_np
+from gam_jax.data.augment import AugmentConfig
+from gam_jax.data.config import DataConfig, MixtureConfig
+from gam_jax.data.grain_pipeline import LoadWindow
+from gam_jax.data.window import WindowConfig
+
+
+def _cfg(ar_root, datasets, aug, window, **kw):
+    return DataConfig(
+        mixture=MixtureConfig(datasets=datasets, gam_sim_weight=1.0),
+        data_dir=str(ar_root),
+        backend="device",
+        augment=dataclasses.replace(aug, on_device=True),
+        window=window,
+        batch_size=6,
+        seed=5,
+        **kw,
+    )
+
+
+CASES = {
+    # datasets, augmentation (on the device's split), window
+    "sim-mix-resize": (
+        ("mimicgen_fix", "robocasa365_fix"),
+        AugmentConfig(image_size=24),
+        WindowConfig(H=2, C=3),
+    ),
+    "sim-no-resize": (
+        ("gam_sim_fix",),
+        # crop side 0.75 of 32 = 24: the crop is the output, taken as it is.
+        AugmentConfig(image_size=24, crop_area=0.5625, crop_wrist=True),
+        WindowConfig(H=2, C=3),
+    ),
+    "bridge": (("bridge_dataset",), AugmentConfig(image_size=56), WindowConfig(H=2, C=4)),
+}
+
+
+def _reference(pipe, loader, step, i, row):
+    t = pipe.table
+    src = pipe.sources[int(t["dataset_id"][row])]
+    traj = LoadWindow(src, pipe.cfg).trajectory(int(t["record"][row]))
+    s = window_np.window(traj, int(t["frame"][row]), pipe.cfg.window)
+    s["dataset_id"] = src.dataset_id
+    rng = np.random.default_rng([pipe.seed, step, i])
+    return decode_np.decode_sample(
+        s,
+        pipe.cfg,
+        with_depth=pipe.with_depth,
+        image_keys=tuple(src.info.image_keys),
+        depth_keys=tuple(src.info.depth_keys),
+        rng=rng,
+    )
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_samples_match_the_grain_backend(case, ar_root):
+    datasets, aug, win = CASES[case]
+    cfg = _cfg(ar_root, datasets, aug, win)
+    pipe = device_loader.build(cfg, progress=False, threads=2)
+    loader = device_loader.DeviceLoader(pipe)
+    differing = total = compared = 0
+    for step in range(3):
+        rows = loader.rows(step)
+        batch = next(loader)
+        for i, row in enumerate(rows):
+            ref = _reference(pipe, loader, step, i, row)
+            for k, got in batch.items():
+                got = np.asarray(got[i])
+                if k == "language":
+                    assert got == ref[k]
+                    continue
+                want = np.asarray(ref[k])
+                assert got.shape == want.shape and got.dtype == want.dtype, (k, got.shape)
+                if k == "images":
+                    d = np.abs(got.astype(np.int16) - want.astype(np.int16))
+                    assert d.max() <= 1, (case, step, i)
+                    differing += int((d > 0).sum())
+                    total += d.size
+                elif k in ("depth", "intrinsics"):
+                    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6, err_msg=k)
+                else:
+                    np.testing.assert_array_equal(got, want, err_msg=f"{case} {k}")
+            compared += 1
+    assert compared == 18
+    assert differing <= 1e-3 * total, (differing, total)
+    # The crops were random (the test compares augmented samples, not centre crops).
+    assert len({tuple(loader.draws(s)[0][:, 0, 0]) for s in range(3)}) == 3
+
+
+def test_depth_and_views_are_there(ar_root):
+    """The mixture case above has depth (and one episode without it) and both views."""
+    datasets, aug, win = CASES["sim-mix-resize"]
+    pipe = device_loader.build(_cfg(ar_root, datasets, aug, win), progress=False, threads=2)
+    assert pipe.with_depth
+    assert all(g == (32, 32) for g in pipe.geometry)
+    b = next(device_loader.DeviceLoader(pipe))
+    assert np.asarray(b["depth_mask"]).any() and np.asarray(b["images"]).max() > 0
+    # Frames before an episode's start (or without depth) come out as zeros.
+    assert (pipe.table["image"] == -1).any() and (pipe.table["depth"] == -1).any()
+
+
+def test_mixture_shares_and_exact_resume(ar_root, tmp_path):
+    datasets, aug, win = CASES["sim-mix-resize"]
+    cfg = _cfg(ar_root, datasets, aug, win)
+    loader = device_loader.DeviceLoader(device_loader.build(cfg, progress=False, threads=2))
+    ids = np.concatenate([loader.pipeline.table["dataset_id"][loader.rows(s)] for s in range(400)])
+    share = np.bincount(ids, minlength=2) / ids.size
+    np.testing.assert_allclose(share, loader.probs, atol=0.03)
+    for _ in range(3):
+        next(loader)
+    loader.save(tmp_path / "data")
+    want = next(loader)
+    again = device_loader.DeviceLoader(device_loader.build(cfg, progress=False, threads=2))
+    again.restore(tmp_path / "data")
+    assert again.step == 3
+    got = next(again)
+    for k in want:
+        np.testing.assert_array_equal(np.asarray(got[k]), np.asarray(want[k]), err_msg=k)
+    other = next(device_loader.DeviceLoader(again.pipeline))  # step 0: another batch
+    assert not np.array_equal(np.asarray(other["images"]), np.asarray(want["images"]))
+    (tmp_path / "grain").mkdir()
+    (tmp_path / "grain" / "loader.json").write_text('{"step": 1, "seed": 5, "backend": "grain"}')
+    with pytest.raises(ValueError, match="'grain' loader checkpoint"):
+        again.restore(tmp_path / "grain")
+
+
+def test_refuses_what_it_cannot_do(ar_root):
+    datasets, aug, win = CASES["sim-mix-resize"]
+    cfg = _cfg(ar_root, datasets, aug, win)
+    with pytest.raises(ValueError, match="on-device"):
+        dataclasses.replace(cfg, augment=aug)
+    with pytest.raises(ValueError, match="for training"):
+        device_loader.build(dataclasses.replace(cfg, train=False), progress=False)
+    with pytest.raises(ValueError, match="2 processes"):
+        device_loader.build(cfg, process_count=2, progress=False)

@@ -1,0 +1,55 @@
+"""The trainer on the device data backend: it trains from episode records decoded into the
+device's memory (the rotation and jitter in the step), and a run stopped and resumed gives
+the uninterrupted run's losses, step for step (the stream is a function of the step)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from gam_jax.data.augment import AugmentConfig
+from gam_jax.data.config import DataConfig, MixtureConfig
+from gam_jax.data.sim_records import SimRecordWriter
+from gam_jax.data.window import WindowConfig
+from gam_jax.train import train
+from tests.train import tiny
+from tests.train.test_grain_sigterm import S, _steps
+
+
+@pytest.fixture(scope="module")
+def records(tmp_path_factory):
+    root = tmp_path_factory.mktemp("device_records")
+    with SimRecordWriter(root, "gam_sim", image_size=S, episodes_per_shard=2) as w:
+        for k, T in enumerate((14, 12, 16)):
+            w.add_episode(f"episode_{k}", _steps(T, k), language="lift the can")
+    return root
+
+
+def _cfg(workdir, records, t5_dir, **kw):
+    m = tiny.model(depth_loss=True)
+    data = DataConfig(
+        mixture=MixtureConfig(datasets=("gam_sim",), gam_sim_weight=1.0),
+        data_dir=str(records),
+        backend="device",
+        augment=dataclasses.replace(AugmentConfig(image_size=m.image_size), on_device=True),
+        window=WindowConfig(H=m.history, C=m.chunk),
+        resume="exact",
+    )
+    return tiny.train_config(workdir, depth_loss=True, source="rlds", data=data, t5=t5_dir, **kw)
+
+
+def test_trains_and_resumes_exactly(tmp_path, records, t5_dir):
+    whole = train(_cfg(tmp_path / "whole", records, t5_dir))
+    assert whole["step"] == 4 and np.all(np.isfinite(whole["losses"]))
+    first = train(_cfg(tmp_path / "cut", records, t5_dir), stop_after=2)
+    assert first["stopped"] == "stop_after" and first["step"] == 2
+    state = json.loads(next((tmp_path / "cut").rglob("loader.json")).read_text())
+    assert state["backend"] == "device" and state["step"] == 2
+    rest = train(_cfg(tmp_path / "cut", records, t5_dir))
+    assert rest["start_step"] == 2 and rest["step"] == 4
+    np.testing.assert_allclose(rest["losses"], whole["losses"], rtol=1e-5)
+    cfg = json.loads((tmp_path / "cut" / "config.json").read_text())
+    assert cfg["data"]["backend"] == "device"
