@@ -115,9 +115,15 @@ def policy_images(
     ``size`` and ``crop_wrist`` are static (Python values).
     """
     if not crop_wrist and crop_area < 1.0 and images.ndim >= 4 and images.shape[-4] > 1:
-        ext = policy_images(images[..., :1, :, :, :], crop_area, flip, size)
-        rest = policy_images(images[..., 1:, :, :, :], 1.0, flip, size)
-        return jnp.concatenate([ext, rest], axis=-4)
+        from gam_jax.data.augment import EXTERNAL  # the one view the pipeline crops
+
+        views = [
+            policy_images(images[..., v : v + 1, :, :, :], 1.0, flip, size)
+            if v != EXTERNAL
+            else policy_images(images[..., v : v + 1, :, :, :], crop_area, flip, size)
+            for v in range(images.shape[-4])
+        ]
+        return jnp.concatenate(views, axis=-4)
     if flip in ("vertical", "rotate180"):
         images = images[..., ::-1, :, :]
     if flip in ("horizontal", "rotate180"):
