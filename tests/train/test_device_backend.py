@@ -41,6 +41,9 @@ def _cfg(workdir, records, t5_dir, **kw):
     return tiny.train_config(workdir, depth_loss=True, source="rlds", data=data, t5=t5_dir, **kw)
 
 
+# Slow (84 s on 2 loaded cores: three runs compile the step); the default suite keeps the
+# loader's own exact resume (tests/data/test_device_loader.py).
+@pytest.mark.slow
 def test_trains_and_resumes_exactly(tmp_path, records, t5_dir):
     whole = train(_cfg(tmp_path / "whole", records, t5_dir))
     assert whole["step"] == 4 and np.all(np.isfinite(whole["losses"]))
