@@ -52,7 +52,7 @@ from gam_jax.data import stats as st
 from gam_jax.data.augment import EXTERNAL
 from gam_jax.data.config import DataConfig
 from gam_jax.data.errors import DataError
-from gam_jax.data.grain_pipeline import GrainSource, LoadWindow, open_sources
+from gam_jax.data.grain_pipeline import GrainSource, LoadWindow, SourcesMixin, open_sources
 from gam_jax.data.loader import BatchMeta, at_step
 
 log = logging.getLogger(__name__)
@@ -175,7 +175,7 @@ def _samples(traj: dict, t0: int, cfg: DataConfig) -> list[dict]:
 
 
 @dataclasses.dataclass
-class DevicePipeline:
+class DevicePipeline(SourcesMixin):
     """The decoded dataset: host tables of every sample, frames on the device."""
 
     cfg: DataConfig
@@ -189,13 +189,6 @@ class DevicePipeline:
     geometry: list  # per view (h, w) or None
     frames: list  # per view: (rgb, depth) device arrays, or None
     skipped: collections.Counter
-
-    @property
-    def names(self) -> list[str]:
-        return [s.name for s in self.sources]
-
-    def stats(self) -> dict[str, st.DatasetStats]:
-        return {s.name: s.stats for s in self.sources}
 
     def device_bytes(self) -> int:
         return sum(x.nbytes for f in self.frames if f is not None for x in f if x is not None)

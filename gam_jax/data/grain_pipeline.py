@@ -213,8 +213,21 @@ class Decode:
         )
 
 
+class SourcesMixin:
+    """``names`` and ``stats()`` of a built pipeline over ``self.sources`` (GrainSource)."""
+
+    sources: list[GrainSource]
+
+    @property
+    def names(self) -> list[str]:
+        return [s.name for s in self.sources]
+
+    def stats(self) -> dict[str, st.DatasetStats]:
+        return {s.name: s.stats for s in self.sources}
+
+
 @dataclasses.dataclass
-class GrainPipeline:
+class GrainPipeline(SourcesMixin):
     """A built Grain graph (``dataset``: a ``grain.MapDataset`` of canonical samples)."""
 
     cfg: DataConfig
@@ -224,13 +237,6 @@ class GrainPipeline:
     process_index: int
     process_count: int
     seed: int
-
-    @property
-    def names(self) -> list[str]:
-        return [s.name for s in self.sources]
-
-    def stats(self) -> dict[str, st.DatasetStats]:
-        return {s.name: s.stats for s in self.sources}
 
 
 def build(
