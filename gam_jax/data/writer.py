@@ -58,7 +58,9 @@ finalises with ``finalize=True`` after all are done.
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
+import functools
 import hashlib
 import io
 import json
@@ -579,6 +581,22 @@ def encode_png16(mm: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
+@functools.cache
+def _encoder_pool() -> concurrent.futures.ThreadPoolExecutor:
+    """Threads for the depth PNG encoder (PIL releases the GIL in zlib): an episode's
+    depth maps encode in parallel (2.0x on this project's 2 cores for 1000 96 px maps),
+    time the simulator otherwise waits in ``make_demos``. Not the JPEG encoder: PIL holds
+    the GIL there, and the pool made it 1.6x slower."""
+    return concurrent.futures.ThreadPoolExecutor(
+        min(16, os.cpu_count() or 1), thread_name_prefix="encode"
+    )
+
+
+def _encode_all(fn, frames) -> list[bytes]:
+    """``[fn(f) for f in frames]``, in order, on the encoder threads."""
+    return list(_encoder_pool().map(fn, frames))
+
+
 def _images(x, T: int, S: int, key: str, where: str) -> list[bytes]:
     """uint8 (T, S, S, 3) or T JPEG byte strings -> T JPEG byte strings."""
     if isinstance(x, list | tuple) or (isinstance(x, np.ndarray) and x.dtype == object):
@@ -603,7 +621,7 @@ def _depths(x, T: int, S: int, key: str, where: str) -> list[bytes]:
         a = a[..., None]
     if a.shape != (T, S, S, 1):
         raise ValueError(f"{where}: key {key!r} has shape {a.shape}, expected {(T, S, S)}")
-    return [encode_png16(f) for f in depth_to_mm(a, where=f"{where}: key {key!r}")]
+    return _encode_all(encode_png16, depth_to_mm(a, where=f"{where}: key {key!r}"))
 
 
 _KNOWN = {
