@@ -18,6 +18,13 @@ caches_in() {
   fi
 }
 
+# warp_modules: the number of modules in Warp's kernel cache (a module's folder holds its
+# binaries), so a script can say how many it found carried and how many it compiled itself.
+warp_modules() { find "$WARP_CACHE_PATH" -mindepth 2 -maxdepth 2 -type d 2>/dev/null | wc -l; }
+
+# warp_new_since FILE: the module folders newer than FILE (those this call compiled).
+warp_new_since() { find "$WARP_CACHE_PATH" -mindepth 2 -maxdepth 2 -type d -newer "$1" -printf '%f\n' 2>/dev/null | sort; }
+
 caches_out() {
   [ "${CACHES:-1}" = 1 ] && [ "$WARP_CACHE_PATH" = /tmp/warp_cache ] || return 0
   local dirs sz

@@ -17,12 +17,12 @@ for pair in flax:flax- optax:optax- chex:chex- einops:einops- msgpack:msgpack- \
     opt_einsum:opt_einsum- tensorboardX:tensorboardx-; do
   mod=${pair%%:*}; pre=${pair##*:}
   whl=$(ls .whlcore/${pre}*.whl 2>/dev/null | head -1)
-  if [ -n "$whl" ] && ! python3 -c "import $mod" 2>/dev/null; then
+  if [ -n "$whl" ] && ! ${PYTHON:-python3} -c "import $mod" 2>/dev/null; then
     python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target "$SITE" "$whl" \
       && echo "device_env: installed $mod from .whlcore"
   fi
 done
-python3 - <<'PY'
+${PYTHON:-python3} - <<'PY'
 import jax, sys
 import flax, optax
 print(f"device_env: python {sys.version.split()[0]} jax {jax.__version__} flax {flax.__version__} "

@@ -93,6 +93,7 @@ PY
 # $OUT/caches.tar.xz, which a later call carries back in .whlcache/ (CACHES=0: neither).
 source bench/device_caches.sh
 caches_in
+WARP_CARRIED=$(warp_modules); touch /tmp/warp_mark_$$
 LOG_ARGS=""
 $PY -c "import tensorboardX" 2>/dev/null || LOG_ARGS="--log.no-tensorboard"
 command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
@@ -137,6 +138,9 @@ cp "$WORK/plots/loss.png" "$OUT/loss_$VARIANT.png" 2>/dev/null
 say "records"
 # Writes records also without an evaluation (success_rate null, "missing" says why).
 $PY -m bench.first_hour "$WORK" --variant "$VARIANT" --out "$OUT/first_hour_$VARIANT.json" || exit 4
+NEW=$(warp_new_since /tmp/warp_mark_$$)
+say "Warp's kernel cache: $WARP_CARRIED modules carried or left by an earlier call, $(echo "$NEW" | grep -c .) compiled in this call${NEW:+:}"
+[ -n "$NEW" ] && echo "$NEW" | sed 's/^/   /'
 # One file (the call returns 8 at most, 16 MB each): Warp's kernels and XLA's executables,
 # else Warp's alone (the CPU rehearsal's XLA cache alone was 53 MB).
 caches_out

@@ -12,12 +12,12 @@ case ":${PYTHONPATH:-}:" in *":/tmp/site:"*) ;; *) export PYTHONPATH="$PWD:/tmp/
 for pair in psutil:psutil- portpicker:portpicker- zipp:zipp- importlib_resources:importlib_resources- \
     fsspec:fsspec- PIL:pillow- simplejpeg:simplejpeg- array_record:array_record- grain:grain-; do
   mod=${pair%%:*}; pre=${pair##*:}
-  if ! python3 -c "import $mod" 2>/dev/null; then
+  if ! ${PYTHON:-python3} -c "import $mod" 2>/dev/null; then
     python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whlgrain/${pre}*.whl \
       && echo "device_grain_env: installed $mod from .whlgrain"
   fi
 done
-python3 - <<'PY'
+${PYTHON:-python3} - <<'PY'
 import sys
 import grain, simplejpeg, PIL
 from array_record.python.array_record_module import ArrayRecordReader  # noqa: F401
