@@ -69,6 +69,11 @@ class Args:
     """Control steps executed open loop per policy call (default: the policy's C; 8)."""
     seed: int | None = None
     """Base seed: episode i draws its randomness from (seed, i) (protocol's; 0)."""
+    demo_layouts: bool = False
+    """Evaluate on the scenes of the training demonstrations (``make_demos.py --suite all``
+    with this ``--seed``; the first-hour presets write theirs with seed 0): trial j of a task
+    gets the scene of its demonstration j. Success here but not on fresh scenes (the
+    default) says the policy memorised its scenes."""
     image_size: int | None = None
     """Camera resolution given to the policy (default: the policy's; 224)."""
     render_size: int | None = None
@@ -166,6 +171,7 @@ def main(args: Args) -> int:
             flip=args.flip,
             max_steps=args.max_steps,
             window=args.window,
+            demo_layouts=args.demo_layouts,
         )
         if args.window and args.checkpoint == "random":
             raise ValueError(

@@ -59,6 +59,13 @@ class EvalConfig:
       with the data pipeline's bicubic kernel, the image formation of the training frames
       (:func:`gam_jax.sim.protocol.policy_images`).
     protocol: the name of the preset these settings came from (recorded in reports).
+    demo_layouts: give trial j of a task the scene of demonstration j of that task as
+      ``launch/make_demos.py --suite all --seed <seed>`` wrote it (its episode
+      ``j * tasks + the task's place in the suite 'all'``), so a policy is evaluated on its
+      own training scenes: success there and not on fresh scenes (the default) says the
+      policy memorised its scenes rather than failed in closed loop. Needs the
+      demonstrations' seed as ``seed``; trials past their number per task get scenes they
+      did not have.
     """
 
     suite: str = "all"
@@ -75,6 +82,7 @@ class EvalConfig:
     window: int = 0
     max_steps: int | None = None
     image_size: int | None = None
+    demo_layouts: bool = False
 
     def __post_init__(self):
         protocol_lib.check("EvalConfig", self.episodes, self.wait_steps, self.crop_area, self.flip)
@@ -130,24 +138,35 @@ def parse_perturbations(specs) -> list[tuple[int, int]]:
 
 @dataclasses.dataclass
 class Plan:
-    """Episode table: task index, perturbation axis and level per episode."""
+    """Episode table: task index, perturbation axis and level per episode, and the id the
+    episode's randomness is drawn from (``(seed, key)``: the episode's own index, or with
+    :attr:`EvalConfig.demo_layouts` that of the demonstration with its scene)."""
 
     task: np.ndarray
     axis: np.ndarray
     level: np.ndarray
+    key: np.ndarray
 
     @classmethod
     def of(cls, cfg: EvalConfig) -> Plan:
         names = tasks.resolve_suite(cfg.suite)
         ids = tasks.task_ids(names)
         rows = [
-            (t, a, lv)
+            (t, a, lv, j)
             for a, lv in parse_perturbations(cfg.perturb)
             for t in ids
-            for _ in range(cfg.episodes)
+            for j in range(cfg.episodes)
         ]
-        arr = np.array(rows, np.int32).reshape(-1, 3)
-        return cls(arr[:, 0], arr[:, 1], arr[:, 2])
+        arr = np.array(rows, np.int32).reshape(-1, 4)
+        key = np.arange(len(arr), dtype=np.int64)
+        if cfg.demo_layouts:
+            # make_demos tiles the suite 'all' once per trial (gam_jax.sim.demos._batches).
+            full = tasks.task_ids(tasks.resolve_suite("all"))
+            place = {int(t): k for k, t in enumerate(full)}
+            key = arr[:, 3].astype(np.int64) * len(full) + np.array(
+                [place[int(t)] for t in arr[:, 0]], np.int64
+            )
+        return cls(arr[:, 0], arr[:, 1], arr[:, 2], key)
 
     def __len__(self) -> int:
         return len(self.task)
@@ -328,7 +347,7 @@ def run(
         real = idx < n
         idx = np.where(real, idx, n - 1)  # pad the last batch with copies of the last one
         task, axis, level = plan.task[idx], plan.axis[idx], plan.level[idx]
-        keys = episode_keys(cfg.seed, idx)
+        keys = episode_keys(cfg.seed, plan.key[idx])
         s = clock.run(
             "reset",
             env.reset,

@@ -217,6 +217,7 @@ def evaluate(
             "crop_area": cfg.crop_area,
             "crop_wrist": cfg.crop_wrist,
             "flip": cfg.flip,
+            "demo_layouts": cfg.demo_layouts,
         },
         "rates": evaluator.rates(results),
         **evaluator.summarize(results),

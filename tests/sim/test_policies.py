@@ -1,5 +1,7 @@
 """Policy adapters, action checks, evaluation plans and reports, videos (no MJX here)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -104,6 +106,26 @@ def test_plan_and_perturbation_parsing():
         evaluator.EvalConfig(perturb=("camera:7",))
     with pytest.raises(ValueError, match="valid tasks"):
         evaluator.EvalConfig(suite="make_coffee")
+
+
+def test_plan_keys_fresh_and_demo_layouts():
+    from gam_jax.sim import demos
+
+    cfg = evaluator.EvalConfig(suite="lift_can,open_drawer", episodes=3, perturb=("camera:3",))
+    plan = evaluator.Plan.of(cfg)
+    np.testing.assert_array_equal(plan.key, np.arange(len(plan)))  # fresh: the own index
+    demo = evaluator.Plan.of(dataclasses.replace(cfg, demo_layouts=True))
+    # make_demos --suite all --episodes 3: the demonstration with each key has the task
+    # of the trial given its scene, and trial j is that task's demonstration j.
+    names = tasks.resolve_suite("all")
+    demo_tasks, _ = demos._batches(names, 3, 16)
+    np.testing.assert_array_equal(demo_tasks[demo.key], demo.task)
+    trials = np.tile(np.arange(3), 2 * 2)  # rows: perturbation, task, trial
+    np.testing.assert_array_equal(demo.key // len(names), trials)
+    # The perturbed suite replays the nominal scenes.
+    nominal = demo.axis == -1
+    np.testing.assert_array_equal(demo.key[nominal], demo.key[~nominal])
+    assert len(set(demo.key[nominal].tolist())) == nominal.sum()
 
 
 def test_summary_numbers():
