@@ -31,8 +31,9 @@
 # Knobs (environment): PRESET (first-hour-gpu), PYTHON (python3), BUDGET_S (seconds from this
 # script's start after which pretrain.py gets SIGTERM: 480; the trainer then saves a policy
 # directory), EVAL_RESERVE_S (seconds kept for evaluating that policy when training was cut
-# short: 90; together inside a 600 s call), WORKROOT (/tmp/first_hour), FRESH_DATA (1: new
-# demonstrations per variant), FIRST_HOUR_ARGS (more pretrain.py flags), XLA_CACHE_MIN_S (5: the
+# short, and then for the training-scenes evaluation: 90; together inside a 600 s call), WORKROOT (/tmp/first_hour), FRESH_DATA (1: new
+# demonstrations per variant), TRAIN_SCENES (1: also evaluate the policy on its own
+# demonstrations' scenes, `launch/evaluate.py --demo-layouts`, when the reserve has time), FIRST_HOUR_ARGS (more pretrain.py flags), XLA_CACHE_MIN_S (5: the
 # shortest compile XLA's persistent cache keeps), CACHES (1: keep and return the caches). Each stage line
 # carries the seconds since the script started ("== [ 123 s] ..."), pretrain.py's own lines
 # the seconds since it started ("[   45 s] ..."). CPU rehearsal at tiny scale with TensorFlow
@@ -111,26 +112,40 @@ say "pretrain.py exited ${PIPESTATUS[0]} (124: stopped by the budget)"
 # Records now (success null if there was no final evaluation), rewritten after the
 # evaluation below: a call cut during that evaluation still returns the training's record.
 $PY -m bench.first_hour "$WORK" --variant "$VARIANT" --out "$OUT/first_hour_$VARIANT.json" >/dev/null 2>&1
-if [ ! -f "$WORK/eval/report.json" ]; then
-  # Training was cut short (SIGTERM: the trainer saved a policy directory) or failed: evaluate
-  # the newest policy directory with what time is left, the same settings as the final one.
-  POLICY=$(ls -d "$WORK"/policy_* 2>/dev/null | awk -F_ '{print $NF, $0}' | sort -n | tail -1 | cut -d' ' -f2-)
-  LEFT=$(( BUDGET_S + ${EVAL_RESERVE_S:-90} - ($(date +%s) - START) ))
-  if [ -n "$POLICY" ] && [ "$LEFT" -gt 30 ]; then
-    say "no final evaluation: evaluating $POLICY ($LEFT s left)"
-    EV=$($PY -c "import dataclasses as d, json, sys
+# The newest policy directory and the final evaluation's settings, for the evaluations below.
+POLICY=$(ls -d "$WORK"/policy_* 2>/dev/null | awk -F_ '{print $NF, $0}' | sort -n | tail -1 | cut -d' ' -f2-)
+eval_args() {  # the run's final-evaluation settings as launch/evaluate.py flags
+  $PY -c "import sys
 from gam_jax.train.evaluation import final_sim_config
 from gam_jax.train.trainer import load_run_config
 c = load_run_config(sys.argv[1]); e = final_sim_config(c)
 print(' '.join(['--suite', e.suite, '--episodes', str(e.episodes), '--seed', str(e.seed),
-  '--num-envs', str(c.eval.num_envs), '--video-envs', str(e.video_envs), '--perturb', *e.perturb]))" "$WORK")
-    # shellcheck disable=SC2086
-    timeout -s TERM "$LEFT" $PY launch/evaluate.py "$POLICY" $EV --out "$WORK/eval" 2>&1 \
+  '--num-envs', str(c.eval.num_envs), '--video-envs', str(e.video_envs), '--perturb', *e.perturb]))" "$WORK"
+}
+if [ ! -f "$WORK/eval/report.json" ]; then
+  # Training was cut short (SIGTERM: the trainer saved a policy directory) or failed: evaluate
+  # the newest policy directory with what time is left, the same settings as the final one.
+  LEFT=$(( BUDGET_S + ${EVAL_RESERVE_S:-90} - ($(date +%s) - START) ))
+  if [ -n "$POLICY" ] && [ "$LEFT" -gt 30 ]; then
+    say "no final evaluation: evaluating $POLICY ($LEFT s left)"
+    # shellcheck disable=SC2046  # the flag list splits on purpose
+    timeout -s TERM "$LEFT" $PY launch/evaluate.py "$POLICY" $(eval_args) --out "$WORK/eval" 2>&1 \
       | tee "$OUT/evaluate_$VARIANT.log"
     say "evaluate.py exited ${PIPESTATUS[0]}"
   else
     say "no final evaluation and no time or policy for one (policy: ${POLICY:-none}, $LEFT s left)"
   fi
+fi
+# The same policy on the scenes of its own demonstrations (nominal, --demo-layouts with the
+# demonstrations' seed 0), with what is left of the evaluation reserve: success there and not
+# on the fresh scenes above says the policy memorised its scenes (TRAIN_SCENES=0: skip).
+LEFT=$(( BUDGET_S + ${EVAL_RESERVE_S:-90} - ($(date +%s) - START) ))
+if [ "${TRAIN_SCENES:-1}" = 1 ] && [ -n "$POLICY" ] && [ "$LEFT" -gt 30 ]; then
+  say "training scenes: evaluating $POLICY on its demonstrations' scenes ($LEFT s left)"
+  # shellcheck disable=SC2046
+  timeout -s TERM "$LEFT" $PY launch/evaluate.py "$POLICY" $(eval_args | sed 's/ --perturb.*//; s/--seed [0-9]*/--seed 0/; s/--video-envs [0-9]*/--video-envs 0/') \
+    --demo-layouts --out "$WORK/eval_demo_layouts" 2>&1 | grep -v "it/s\|step/s" | tail -25
+  say "evaluate.py --demo-layouts exited ${PIPESTATUS[0]}"
 fi
 cp "$WORK/report.json" "$OUT/run_report_$VARIANT.json" 2>/dev/null
 cp "$WORK/eval/rollouts.png" "$OUT/rollouts_$VARIANT.png" 2>/dev/null
@@ -140,7 +155,7 @@ say "records"
 $PY -m bench.first_hour "$WORK" --variant "$VARIANT" --out "$OUT/first_hour_$VARIANT.json" || exit 4
 NEW=$(warp_new_since /tmp/warp_mark_$$)
 say "Warp's kernel cache: $WARP_CARRIED modules carried or left by an earlier call, $(echo "$NEW" | grep -c .) compiled in this call${NEW:+:}"
-[ -n "$NEW" ] && echo "$NEW" | sed 's/^/   /'
+[ -n "$NEW" ] && echo "$NEW" | head -20 | sed 's/^/   /'  # a cold cache has ~57: the first 20
 # One file (the call returns 8 at most, 16 MB each): Warp's kernels and XLA's executables,
 # else Warp's alone (the CPU rehearsal's XLA cache alone was 53 MB).
 caches_out

@@ -4,7 +4,10 @@
 
 Reads ``RUN_DIR/report.json`` (stage wall times, written by ``launch/pretrain.py``),
 ``RUN_DIR/eval/report.json`` (the simulator's report; written by the final evaluation or by
-``launch/evaluate.py --out RUN_DIR/eval`` after a time-limited run), ``RUN_DIR/config.json``
+``launch/evaluate.py --out RUN_DIR/eval`` after a time-limited run), if present
+``RUN_DIR/eval_demo_layouts/report.json`` (``launch/evaluate.py --demo-layouts``: the same
+policy on its demonstrations' scenes; records with ``scenes`` ``training``, the others
+``fresh``), ``RUN_DIR/config.json``
 and ``RUN_DIR/summary.json``, and writes one record per suite: ``suite`` (``nominal``,
 ``camera``, ...), ``level``, ``success_rate`` (a fraction, over every episode of every task
 of that suite), ``per_task``, ``episodes``, ``device``, ``config``, ``variant``,
@@ -91,7 +94,7 @@ def records(run: Path, variant: str, env: dict) -> list[dict]:
         "stage_minutes": {k: round(v / 60, 2) for k, v in stages.items()},
         "total_minutes": round(sum(stages.values()) / 60, 2) if stages else None,
         "checkpoint": (ev or {}).get("checkpoint"),
-        "eval_seed": ((ev or {}).get("eval_config") or (ev or {}).get("args") or {}).get("seed"),
+        "eval_seed": _seed(ev or {}),
         **({"missing": missing} if missing else {}),
         **env,
     }
@@ -107,13 +110,28 @@ def records(run: Path, variant: str, env: dict) -> list[dict]:
             }
             for suite, level in planned_suites(cfg)
         ]
+    out = _suite_records(ev, common, "fresh")
+    # launch/evaluate.py --demo-layouts (bench/device_first_hour.sh): the training scenes.
+    train = _read(run / "eval_demo_layouts" / "report.json", [])
+    if train is not None:
+        out += _suite_records(train, {**common, "eval_seed": _seed(train)}, "training")
+    return out
+
+
+def _seed(ev: dict):
+    return (ev.get("eval_config") or ev.get("args") or ev.get("protocol") or {}).get("seed")
+
+
+def _suite_records(ev: dict, common: dict, scenes: str) -> list[dict]:
+    """One record per suite of a simulator report; ``scenes``: ``fresh`` (the evaluation's
+    own) or ``training`` (``--demo-layouts``: the demonstrations' scenes)."""
     out = []
     for name, s in ev["suites"].items():
-        suite = "nominal" if name == "nominal" else s["axis"]
         out.append(
             {
-                "suite": suite,
+                "suite": "nominal" if name == "nominal" else s["axis"],
                 "level": s["level"],
+                "scenes": scenes,
                 "success_rate": s["success_rate"],
                 "episodes": s["episodes"],
                 "per_task": s["per_task"],
@@ -128,7 +146,8 @@ def line(r: dict) -> str:
     rate = "none (no evaluation)" if r["success_rate"] is None else f"{r['success_rate']:.3f}"
     stopped = f", stopped at step {r['steps']}: {r['stopped']}" if r["stopped"] else ""
     return (
-        f"{r['variant']:18s} {r['suite']}:{r['level']}  success {rate} over {r['episodes']} "
+        f"{r['variant']:18s} {r['suite']}:{r['level']}"
+        f"{' (training scenes)' if r.get('scenes') == 'training' else ''}  success {rate} over {r['episodes']} "
         f"episodes  (train {r['train_minutes']} min{stopped}, {r['device']})"
     )
 

@@ -94,3 +94,29 @@ def test_a_summary_older_than_the_evaluated_policy_is_not_reported_as_its_step(t
     # ... and a current summary is taken as it is.
     r = first_hour.records(_run_dir(tmp_path / "b", stopped="SIGTERM"), "full", ENV)[0]
     assert r["steps"] == 1234 and r["stopped"] == "SIGTERM" and "stale_summary_step" not in r
+
+
+def test_training_scene_records_follow_the_fresh_ones(tmp_path):
+    run = _run_dir(tmp_path)
+    (run / "eval_demo_layouts").mkdir()
+    train = {
+        "suites": {
+            "nominal": {
+                "axis": "none",
+                "level": 0,
+                "success_rate": 1.0,
+                "episodes": 10,
+                "per_task": {"lift_can": 1.0},
+            }
+        },
+        "args": {"seed": 0, "demo_layouts": True},
+    }
+    (run / "eval_demo_layouts" / "report.json").write_text(json.dumps(train))
+    recs = first_hour.records(run, "full", ENV)
+    assert [(r["suite"], r["scenes"], r["success_rate"], r["eval_seed"]) for r in recs] == [
+        ("nominal", "fresh", 0.8, 1),
+        ("camera", "fresh", 0.5, 1),
+        ("nominal", "training", 1.0, 0),
+    ]
+    assert "(training scenes)" in first_hour.line(recs[2])
+    assert "training" not in first_hour.line(recs[0])
