@@ -15,7 +15,10 @@
 #   run(carry=[".whl1"], command="mkdir -p /tmp/whl1 && cp .whl1/* /tmp/whl1/", timeout_s=120)
 #   run(carry=[".whl2", ".whlgrain", ".whlcore", ".whlcache"], command="bash bench/device_first_hour.sh full", timeout_s=600)
 #   run(carry=[".whl2", ".whlgrain", ".whlcore", ".whlcache"], command="bash bench/device_first_hour.sh ablation", timeout_s=600)
-# (.whlcache/caches.tar.xz: the compile caches an earlier call returned in $OUT; optional.)
+# (.whlcache/caches.tar.xz: the compile caches an earlier call returned in $OUT, or Warp's sm_90
+# kernels built on this CPU by `bash bench/make_carry.sh warp` (~9 min on 2 cores: the first
+# hour's demonstrations then take ~116 s instead of ~325 s); optional. A fresh checkout builds
+# every carried folder with `bash bench/make_carry.sh`.)
 # The ablation call on the same warm machine reuses the unpacked sites, Warp's kernel cache
 # and the demonstrations in $WORKROOT/data (FRESH_DATA=1 writes its own).
 #
