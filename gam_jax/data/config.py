@@ -128,6 +128,11 @@ class DataConfig:
       grain_group: with grain workers, consecutive samples a worker stacks and sends to
         the loading process in one transfer (the per-transfer cost in the loading
         process is paid once per group; same samples, same order for any value).
+      holdout: with the device backend, the fraction of each dataset's episodes kept out
+        of training (drawn from ``seed``; at least one per dataset when above 0); the
+        trainer logs the loss on their windows (``holdout/*``, ``LogConfig.holdout_every``):
+        a training loss far below it means memorised episodes. 0: off (every episode
+        trains, the sampling is the grain backend's sample for sample).
     """
 
     mixture: MixtureConfig = dataclasses.field(default_factory=MixtureConfig)
@@ -151,6 +156,7 @@ class DataConfig:
     backend: str = "tfds"
     grain_workers: int = 0
     grain_group: int = 16
+    holdout: float = 0.0
 
     @property
     def reads_episode_records(self) -> bool:
@@ -178,6 +184,13 @@ class DataConfig:
             )
         if self.grain_workers < 0:
             raise ValueError(f"DataConfig.grain_workers must be >= 0, got {self.grain_workers}")
+        if not 0.0 <= self.holdout < 0.5:
+            raise ValueError(f"DataConfig.holdout must be in [0, 0.5), got {self.holdout}")
+        if self.holdout > 0 and self.backend != "device":
+            raise ValueError(
+                f"DataConfig.holdout={self.holdout} needs backend='device' "
+                f"(--data.backend device), not {self.backend!r}"
+            )
         if self.grain_group < 1:
             raise ValueError(f"DataConfig.grain_group must be >= 1, got {self.grain_group}")
         if self.parallel == 0 or self.parallel < -1:

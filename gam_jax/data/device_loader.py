@@ -480,6 +480,28 @@ def make_frames_fn(geometry, crops, size: int, with_depth: bool):
 # --- the loader --------------------------------------------------------------------------
 
 
+SPLITS = ("train", "holdout")
+HOLDOUT_STREAM = 0x401D  # generator id of the held-out split's draws
+
+
+def holdout_rows(table: dict, num_sources: int, fraction: float, seed: int) -> np.ndarray:
+    """(N,) bool: the rows of the episodes ``DataConfig.holdout`` keeps out of training.
+
+    Per dataset, ``round(fraction * episodes)`` of its episodes (at least 1, at most all but
+    one), drawn from a generator of ``seed``: the same episodes for every run of the seed,
+    whatever the batch size or the step."""
+    ep, ds = table["episode_id"], table["dataset_id"]
+    held = np.zeros(len(ep), bool)
+    rng = np.random.default_rng([seed % (1 << 63), HOLDOUT_STREAM])
+    for d in range(num_sources):
+        eps = np.unique(ep[ds == d])
+        if len(eps) < 2:
+            continue  # nothing to hold out without emptying the training set
+        n = min(max(1, round(fraction * len(eps))), len(eps) - 1)
+        held |= np.isin(ep, rng.choice(eps, size=n, replace=False))
+    return held
+
+
 class DeviceLoader:
     """Iterator of batches in the ``gam_jax/batch.py`` layout: ``images``, ``depth`` and
     ``depth_mask`` as device arrays (made on the device), the rest numpy; plus the
@@ -487,9 +509,16 @@ class DeviceLoader:
     loaders' interface (``step``, ``skipped``, ``last_meta``, ``names``, ``save`` /
     ``restore``, ``close``)."""
 
-    def __init__(self, pipeline: DevicePipeline, *, batch_size: int | None = None):
+    def __init__(
+        self, pipeline: DevicePipeline, *, batch_size: int | None = None, split: str = "train"
+    ):
+        if split not in SPLITS:
+            raise ValueError(f"DeviceLoader split must be one of {SPLITS}, got {split!r}")
+        if split == "holdout" and pipeline.cfg.holdout <= 0:
+            raise ValueError("DeviceLoader split 'holdout' needs DataConfig.holdout > 0")
         self.pipeline = pipeline
         self.cfg = cfg = pipeline.cfg
+        self.split = split
         self.batch_size = batch_size or cfg.batch_size
         self.step = 0
         self.skipped: collections.Counter[str] = collections.Counter(pipeline.skipped)
@@ -504,10 +533,23 @@ class DeviceLoader:
             _, _, ch, cw = anp.crop_box(g[0], g[1], self.sides[v], 0.0, 0.0, False)
             self.crops.append((int(ch), int(cw)))
         self._fn = make_frames_fn(pipeline.geometry, self.crops, a.image_size, pipeline.with_depth)
-        present = pipeline.counts > 0
+        # With DataConfig.holdout, each split samples its own rows (None: every row trains,
+        # a dataset's rows are the contiguous range offsets[d] + [0, counts[d])).
+        self.allowed = None
+        counts = pipeline.counts
+        if cfg.holdout > 0:
+            held = holdout_rows(pipeline.table, len(pipeline.sources), cfg.holdout, pipeline.seed)
+            keep = held if split == "holdout" else ~held
+            ds = pipeline.table["dataset_id"]
+            self.allowed = [np.flatnonzero(keep & (ds == d)) for d in range(len(counts))]
+            counts = np.array([len(a) for a in self.allowed], np.int64)
+        self.counts = counts
+        present = counts > 0
         probs = np.array([s.probability for s in pipeline.sources], np.float64) * present
         if probs.sum() <= 0:
-            raise DataError(f"no dataset of {pipeline.names} with a sample and a weight above 0")
+            raise DataError(
+                f"no dataset of {pipeline.names} with a {split} sample and a weight above 0"
+            )
         self.probs = probs / probs.sum()
         self.offsets = np.concatenate([[0], np.cumsum(pipeline.counts)[:-1]])
 
@@ -518,18 +560,31 @@ class DeviceLoader:
     def __iter__(self):
         return self
 
+    def holdout(self) -> DeviceLoader:
+        """A loader of the held-out episodes' windows (``DataConfig.holdout``) over the same
+        decoded frames: its own generators, its ``step`` chooses the batch."""
+        return DeviceLoader(self.pipeline, batch_size=self.batch_size, split="holdout")
+
+    def _seed(self, *ids: int) -> list[int]:
+        # The held-out stream draws from generators no training batch uses.
+        stream = [] if self.split == "train" else [HOLDOUT_STREAM]
+        return [self.pipeline.seed % (1 << 63), *stream, *ids]
+
     def rows(self, step: int) -> np.ndarray:
         """(B,) table rows of the batch of ``step``: dataset by probability, then uniform."""
-        rng = np.random.default_rng([self.pipeline.seed % (1 << 63), step])
+        rng = np.random.default_rng(self._seed(step))
         d = rng.choice(len(self.probs), size=self.batch_size, p=self.probs)
-        return self.offsets[d] + rng.integers(0, self.pipeline.counts[d])
+        j = rng.integers(0, self.counts[d])
+        if self.allowed is None:
+            return self.offsets[d] + j
+        return np.array([self.allowed[di][ji] for di, ji in zip(d, j, strict=True)], np.int64)
 
     def draws(self, step: int):
         """Each sample's augmentation draws: crop_u (B, V, 2), angle (B,), jitter (B, F, V, 4),
         from generator (seed, step, i): what decode_np.decode_sample draws with it."""
         out = []
         for i in range(self.batch_size):
-            rng = np.random.default_rng([self.pipeline.seed % (1 << 63), step, i])
+            rng = np.random.default_rng(self._seed(step, i))
             out.append(decode_np._draws(self.cfg, rng))
         crop_u = np.stack([o[0] for o in out])
         angle = np.array([o[1] for o in out], np.float32)

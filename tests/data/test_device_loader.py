@@ -147,3 +147,39 @@ def test_refuses_what_it_cannot_do(ar_root):
         device_loader.build(dataclasses.replace(cfg, train=False), progress=False)
     with pytest.raises(ValueError, match="2 processes"):
         device_loader.build(cfg, process_count=2, progress=False)
+
+
+def test_holdout_keeps_whole_episodes_out_of_training(ar_root):
+    datasets, aug, win = CASES["bridge"]
+    cfg = _cfg(ar_root, datasets, aug, win, holdout=0.2)
+    pipe = device_loader.build(cfg, progress=False, threads=2)
+    t = pipe.table
+    held = device_loader.holdout_rows(t, len(pipe.sources), 0.2, pipe.seed)
+    n_eps = len(np.unique(t["episode_id"]))  # 25 bridge episodes: 5 held out
+    assert len(np.unique(t["episode_id"][held])) == round(0.2 * n_eps) == 5
+    np.testing.assert_array_equal(held, device_loader.holdout_rows(t, 1, 0.2, pipe.seed))
+    other = device_loader.holdout_rows(t, 1, 0.2, pipe.seed + 1)
+    assert not np.array_equal(held, other)  # the seed draws the episodes
+    train = device_loader.DeviceLoader(pipe)
+    hold = train.holdout()
+    tr = np.concatenate([train.rows(s) for s in range(50)])
+    ho = np.concatenate([hold.rows(s) for s in range(50)])
+    assert not held[tr].any() and held[ho].all()
+    assert len(np.unique(t["episode_id"][ho])) == 5  # every held-out episode is drawn
+    b = next(hold)
+    assert {e for e in hold.last_meta.episode} <= {pipe.episodes[i] for i in t["episode_id"][held]}
+    assert b["images"].shape == next(train)["images"].shape
+    # Held-out batch k is the same batch every time it is asked for.
+    hold.step = 0
+    np.testing.assert_array_equal(np.asarray(next(hold)["images"]), np.asarray(b["images"]))
+    # Without holdout the sampling is the grain-parity one: rows of every episode.
+    plain = device_loader.DeviceLoader(
+        device_loader.build(dataclasses.replace(cfg, holdout=0.0), progress=False, threads=2)
+    )
+    assert held[np.concatenate([plain.rows(s) for s in range(50)])].any()
+    with pytest.raises(ValueError, match="holdout > 0"):
+        plain.holdout()
+    with pytest.raises(ValueError, match="backend='device'"):
+        dataclasses.replace(cfg, backend="grain")
+    with pytest.raises(ValueError, match=r"\[0, 0.5\)"):
+        dataclasses.replace(cfg, holdout=0.5)
