@@ -159,10 +159,18 @@ class LogConfig:
     """W&B project name."""
     progress: bool = True
     """Show a progress bar on the console (process 0 only)."""
+    holdout_every: int = 500
+    """With ``data.holdout``: every this many steps (and at the last) log the loss of the
+    held-out episodes' windows (``holdout/*``; :mod:`gam_jax.train.holdout`)."""
+    holdout_batches: int = 4
+    """Batches of held-out windows per such loss (the same ones each time)."""
 
     def __post_init__(self):
         if not isinstance(self.every, int) or self.every < 1:
             _bad(self, "every", "must be an int >= 1")
+        for f in ("holdout_every", "holdout_batches"):
+            if not isinstance(getattr(self, f), int) or getattr(self, f) < 1:
+                _bad(self, f, "must be an int >= 1")
         if not isinstance(self.depth_image_every, int) or self.depth_image_every < 0:
             _bad(self, "depth_image_every", "must be an int >= 0")
 

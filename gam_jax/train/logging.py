@@ -69,7 +69,10 @@ class Reporter:
                 project=cfg.wandb_project, name=run_name, config=config_dict, dir=str(workdir)
             )
 
-    def scalars(self, step: int, values: dict[str, float]) -> None:
+    def scalars(self, step: int, values: dict[str, float], console: bool = True) -> None:
+        """Logs ``values`` at ``step`` to TensorBoard / W&B and, with ``console``, the
+        progress bar's (or log line's) metrics; False keeps the console as it is (values
+        the bar does not show, announced by :meth:`message`)."""
         if not self.enabled:
             return
         if self._tb is not None:
@@ -78,6 +81,8 @@ class Reporter:
             self._tb.flush()
         if self._wandb is not None:
             self._wandb.log(values, step=step)
+        if not console:
+            return
         shown = console_values(values)
         if self._bar is not None:
             self._bar.set_postfix(shown, refresh=False)

@@ -39,6 +39,19 @@ def model_batch(batch: Mapping, model_config: GAMConfig | None = None) -> dict:
     return {k: v for k, v in batch.items() if k in keys}
 
 
+def augmented(batch: Mapping, augment: AugmentConfig | None) -> Mapping:
+    """``batch`` rotated and colour-jittered by its on-device draws (:data:`AUG_KEYS`), or
+    as it is when it has none (traced: call inside ``jit``)."""
+    if not AUG_KEYS & set(batch):
+        return batch
+    if augment is None:
+        raise ValueError(
+            "the batch carries on-device augmentation draws (aug_angle, aug_jitter) "
+            "but make_step got no AugmentConfig to apply them with"
+        )
+    return jit_augment.apply(batch, augment)
+
+
 def make_step(
     model_config: GAMConfig,
     optimizer: optax.GradientTransformation,
@@ -57,13 +70,7 @@ def make_step(
     model = GAM(model_config)
 
     def step(state: TrainState, batch: Mapping) -> tuple[TrainState, dict]:
-        if AUG_KEYS & set(batch):
-            if augment is None:
-                raise ValueError(
-                    "the batch carries on-device augmentation draws (aug_angle, aug_jitter) "
-                    "but make_step got no AugmentConfig to apply them with"
-                )
-            batch = jit_augment.apply(batch, augment)
+        batch = augmented(batch, augment)
         key, sub = jax.random.split(jax.random.wrap_key_data(state.rng))
 
         def loss_fn(trainable):

@@ -236,6 +236,12 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
 
         evaluator = PeriodicEval(cfg, stats, language)
 
+    holdout = None  # the loss of held-out episodes (DataConfig.holdout, device backend)
+    if cfg.source == "rlds" and cfg.data.holdout > 0:
+        from gam_jax.train.holdout import HoldoutLoss
+
+        holdout = HoldoutLoss(cfg, loader, language, batch_sh)
+
     per_sample = flops_lib.train_flops_per_sample(cfg.model)
     reporter = Reporter(
         cfg.log,
@@ -390,6 +396,13 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
                 _log_depth(reporter, cfg, state, batch, step)
             if cfg.eval.every and step % cfg.eval.every == 0:
                 reporter.scalars(step, evaluator(state))
+            if holdout is not None and (step % cfg.log.holdout_every == 0 or step == cfg.steps):
+                h = holdout(state)
+                reporter.scalars(step, h, console=False)
+                reporter.message(
+                    f"held-out episodes at step {step}: loss_action "
+                    f"{h['holdout/loss_action']:.4g} (loss {h['holdout/loss']:.4g})"
+                )
             done = step == cfg.steps
             sig = _agree(signals.received, step, cfg.log.every, pcount)
             preempt = sig or (stop_after is not None and step - start >= stop_after)

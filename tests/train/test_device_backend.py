@@ -56,3 +56,17 @@ def test_trains_and_resumes_exactly(tmp_path, records, t5_dir):
     np.testing.assert_allclose(rest["losses"], whole["losses"], rtol=1e-5)
     cfg = json.loads((tmp_path / "cut" / "config.json").read_text())
     assert cfg["data"]["backend"] == "device"
+
+
+def test_logs_the_loss_of_held_out_episodes(tmp_path, records, t5_dir, capsys):
+    cfg = _cfg(tmp_path / "h", records, t5_dir)
+    cfg = cfg.replace(
+        data=dataclasses.replace(cfg.data, holdout=0.34),  # 1 of the 3 episodes
+        log=dataclasses.replace(cfg.log, holdout_every=2, holdout_batches=2),
+    )
+    out = train(cfg)
+    assert out["step"] == 4 and np.all(np.isfinite(out["losses"]))
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if "held-out episodes" in ln]
+    assert [ln.split(" at step ")[1].split(":")[0] for ln in lines] == ["2", "4"]
+    values = [float(ln.split("loss_action ")[1].split()[0]) for ln in lines]
+    assert all(np.isfinite(v) and v > 0 for v in values)
