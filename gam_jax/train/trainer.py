@@ -397,7 +397,9 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
             if cfg.eval.every and step % cfg.eval.every == 0:
                 reporter.scalars(step, evaluator(state))
             if holdout is not None and (step % cfg.log.holdout_every == 0 or step == cfg.steps):
+                t_hold = time.time()
                 h = holdout(state)
+                t_last += time.time() - t_hold  # not part of the next steps' step_ms
                 reporter.scalars(step, h, console=False)
                 reporter.message(
                     f"held-out episodes at step {step}: loss_action "
