@@ -15,11 +15,17 @@ the episode records the grain data backend reads (``DIR/gam_sim/1.0.0/``,
 
 from __future__ import annotations
 
+import collections
+import concurrent.futures
 import contextlib
 import dataclasses
 import os
 import sys
 import time
+
+# Finished episodes that may wait for the writer thread (each holds its frames: ~15 MB for
+# 120 steps of two 96 px views with float depth).
+WRITE_AHEAD = 32
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,6 +112,18 @@ def main(args: Args) -> int:
     with contextlib.ExitStack() as stack:
         for w in writers:
             stack.enter_context(w)
+        # Episodes are encoded and written by one thread beside the simulation loop (its
+        # PNG / JPEG encoding, ~0.2 s an episode at 96 px, would otherwise stall the GPU
+        # between chunks); at most WRITE_AHEAD wait, and a writer's error surfaces here.
+        # Exiting the stack waits for the queue before the writers close.
+        pool = stack.enter_context(concurrent.futures.ThreadPoolExecutor(1, "demo-writer"))
+        queued: collections.deque = collections.deque()
+
+        def write(ep) -> None:
+            for w in writers:  # each skips the ids it already has
+                w.add_episode(
+                    ep.episode_id, ep.steps, language=ep.language, task=ep.task, source=ep.source
+                )
 
         def done(eid):
             return all(w.has_episode(eid) for w in writers)
@@ -134,16 +152,13 @@ def main(args: Args) -> int:
             attempts[task] += 1
             wins[task] += bool(ok)
             if ep is not None:
-                for w in writers:  # each skips the ids it already has
-                    w.add_episode(
-                        ep.episode_id,
-                        ep.steps,
-                        language=ep.language,
-                        task=ep.task,
-                        source=ep.source,
-                    )
+                queued.append(pool.submit(write, ep))
+            while queued and (len(queued) > WRITE_AHEAD or queued[0].done()):
+                queued.popleft().result()
             rate = sum(wins.values()) / max(1, i + 1)
             bar.set_postfix(episodes=f"{i + 1}/{len(plan)}", success=f"{rate:.3f}")
+        while queued:
+            queued.popleft().result()
         bar.close()
         out_dir = writers[0].dir
     from gam_jax.sim.state import PROPRIO_ROTATION

@@ -34,6 +34,21 @@ def test_depth_mm_round_trip_within_half_millimetre():
     np.testing.assert_array_equal(bad, [0, 0, 0, 0, 0, 1000])
 
 
+def test_depth_mm_is_the_plain_formula_on_every_kind_of_value():
+    """The in-place conversion gives what the definition gives, value for value: round to
+    the nearest mm (half to even) inside (0, 65534.5) mm, 0 for the rest, NaN and inf."""
+    rng = np.random.default_rng(2)
+    d = rng.uniform(-1.0, 70.0, (4, 2, 16, 16)).astype(np.float32)
+    d.flat[::97], d.flat[1::97], d.flat[2::97] = np.nan, np.inf, -np.inf
+    d.flat[3::97] = np.float32(0.0025)  # 2.5 mm: half to even -> 2
+    m = d.astype(np.float64) * 1000.0
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(m) & (m > 0) & (m < 65534.5)
+    want = np.where(ok, np.rint(np.where(ok, m, 0.0)), 0).astype(np.uint16)
+    np.testing.assert_array_equal(depth_to_mm(d), want)
+    assert depth_to_mm(np.float32([0.0025]))[0] == 2
+
+
 def test_round_trip_through_tfds(tmp_path, rlds_reader):
     with RLDSWriter(tmp_path, "toy", image_size=S, max_episodes_per_shard=2, progress=False) as w:
         for k, T in enumerate((3, 5, 4)):
