@@ -147,7 +147,10 @@ if [ "${TRAIN_SCENES:-1}" = 1 ] && [ -n "$POLICY" ] && [ "$LEFT" -gt 30 ]; then
   say "training scenes: evaluating $POLICY on its demonstrations' scenes ($LEFT s left)"
   # shellcheck disable=SC2046
   timeout -s TERM "$LEFT" $PY launch/evaluate.py "$POLICY" $(eval_args | sed 's/ --perturb.*//; s/--seed [0-9]*/--seed 0/; s/--video-envs [0-9]*/--video-envs 0/') \
-    --demo-layouts --out "$WORK/eval_demo_layouts" 2>&1 | grep -v "it/s\|step/s" | tail -25
+    --demo-layouts --demo-suite "$($PY -c "import sys
+from gam_jax.train.trainer import load_run_config
+print(load_run_config(sys.argv[1]).demos.suite)" "$WORK")" \
+    --out "$WORK/eval_demo_layouts" 2>&1 | grep -v "it/s\|step/s" | tail -25
   say "evaluate.py --demo-layouts exited ${PIPESTATUS[0]}"
 fi
 cp "$WORK/report.json" "$OUT/run_report_$VARIANT.json" 2>/dev/null

@@ -70,10 +70,12 @@ class Args:
     seed: int | None = None
     """Base seed: episode i draws its randomness from (seed, i) (protocol's; 0)."""
     demo_layouts: bool = False
-    """Evaluate on the scenes of the training demonstrations (``make_demos.py --suite all``
-    with this ``--seed``; the first-hour presets write theirs with seed 0): trial j of a task
-    gets the scene of its demonstration j. Success here but not on fresh scenes (the
-    default) says the policy memorised its scenes."""
+    """Evaluate on the scenes of the training demonstrations (``make_demos.py --suite
+    DEMO_SUITE`` with this ``--seed``; the first-hour presets write theirs for ``all`` with
+    seed 0): trial j of a task gets the scene of its demonstration j. Success here but not on
+    fresh scenes (the default) says the policy memorised its scenes."""
+    demo_suite: str = "all"
+    """With ``--demo-layouts``: the suite the demonstrations were written for."""
     image_size: int | None = None
     """Camera resolution given to the policy (default: the policy's; 224)."""
     render_size: int | None = None
@@ -172,6 +174,7 @@ def main(args: Args) -> int:
             max_steps=args.max_steps,
             window=args.window,
             demo_layouts=args.demo_layouts,
+            demo_suite=args.demo_suite,
         )
         if args.window and args.checkpoint == "random":
             raise ValueError(

@@ -60,12 +60,14 @@ class EvalConfig:
       (:func:`gam_jax.sim.protocol.policy_images`).
     protocol: the name of the preset these settings came from (recorded in reports).
     demo_layouts: give trial j of a task the scene of demonstration j of that task as
-      ``launch/make_demos.py --suite all --seed <seed>`` wrote it (its episode
-      ``j * tasks + the task's place in the suite 'all'``), so a policy is evaluated on its
-      own training scenes: success there and not on fresh scenes (the default) says the
-      policy memorised its scenes rather than failed in closed loop. Needs the
+      ``launch/make_demos.py --suite <demo_suite> --seed <seed>`` wrote it (its episode
+      ``j * len(demo_suite) + the task's place in demo_suite``), so a policy is evaluated
+      on its own training scenes: success there and not on fresh scenes (the default) says
+      the policy memorised its scenes rather than failed in closed loop. Needs the
       demonstrations' seed as ``seed``; trials past their number per task get scenes they
       did not have.
+    demo_suite: with ``demo_layouts``, the suite the demonstrations were written for (its
+      task order fixes their episode numbers); every evaluated task must be in it.
     """
 
     suite: str = "all"
@@ -83,6 +85,7 @@ class EvalConfig:
     max_steps: int | None = None
     image_size: int | None = None
     demo_layouts: bool = False
+    demo_suite: str = "all"
 
     def __post_init__(self):
         protocol_lib.check("EvalConfig", self.episodes, self.wait_steps, self.crop_area, self.flip)
@@ -94,8 +97,15 @@ class EvalConfig:
             raise ValueError(f"EvalConfig.image_size must be >= 8 or None, got {self.image_size}")
         if self.window < 0:
             raise ValueError(f"EvalConfig.window must be >= 0 (0 = off), got {self.window}")
-        tasks.resolve_suite(self.suite)
+        names = tasks.resolve_suite(self.suite)
         parse_perturbations(self.perturb)
+        if self.demo_layouts:
+            missing = sorted(set(names) - set(tasks.resolve_suite(self.demo_suite)))
+            if missing:
+                raise ValueError(
+                    f"EvalConfig.demo_layouts: tasks {missing} are not in demo_suite "
+                    f"{self.demo_suite!r}, the suite the demonstrations were written for"
+                )
 
     @classmethod
     def from_protocol(cls, name: str, **overrides) -> EvalConfig:
@@ -160,8 +170,8 @@ class Plan:
         arr = np.array(rows, np.int32).reshape(-1, 4)
         key = np.arange(len(arr), dtype=np.int64)
         if cfg.demo_layouts:
-            # make_demos tiles the suite 'all' once per trial (gam_jax.sim.demos._batches).
-            full = tasks.task_ids(tasks.resolve_suite("all"))
+            # make_demos tiles its suite once per trial (gam_jax.sim.demos._batches).
+            full = tasks.task_ids(tasks.resolve_suite(cfg.demo_suite))
             place = {int(t): k for k, t in enumerate(full)}
             key = arr[:, 3].astype(np.int64) * len(full) + np.array(
                 [place[int(t)] for t in arr[:, 0]], np.int64

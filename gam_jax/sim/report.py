@@ -218,6 +218,7 @@ def evaluate(
             "crop_wrist": cfg.crop_wrist,
             "flip": cfg.flip,
             "demo_layouts": cfg.demo_layouts,
+            "demo_suite": cfg.demo_suite if cfg.demo_layouts else None,
         },
         "rates": evaluator.rates(results),
         **evaluator.summarize(results),

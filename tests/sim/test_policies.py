@@ -122,6 +122,13 @@ def test_plan_keys_fresh_and_demo_layouts():
     np.testing.assert_array_equal(demo_tasks[demo.key], demo.task)
     trials = np.tile(np.arange(3), 2 * 2)  # rows: perturbation, task, trial
     np.testing.assert_array_equal(demo.key // len(names), trials)
+    # Demonstrations of one task: trial j is episode j (seed-0 evaluation of that suite).
+    one = evaluator.Plan.of(
+        dataclasses.replace(cfg, demo_layouts=True, demo_suite="lift_can,open_drawer")
+    )
+    np.testing.assert_array_equal(one.key[one.axis == -1], [0, 2, 4, 1, 3, 5])
+    with pytest.raises(ValueError, match="not in demo_suite"):
+        dataclasses.replace(cfg, demo_layouts=True, demo_suite="lift_can")
     # The perturbed suite replays the nominal scenes.
     nominal = demo.axis == -1
     np.testing.assert_array_equal(demo.key[nominal], demo.key[~nominal])
