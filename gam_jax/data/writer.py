@@ -92,7 +92,8 @@ def depth_to_mm(depth: np.ndarray, *, where: str = "depth") -> np.ndarray:
     if not np.issubdtype(d.dtype, np.floating):
         raise ValueError(f"{where}: depth must be float metres or uint16 mm, got {d.dtype}")
     # In float64 (the product of a float32 and 1000 is exact there), in place: the demo
-    # writer converts every chunk of N worlds (12x the speed of the where-of-where form).
+    # writer converts every chunk of N worlds (1.7-2x the speed of the where-of-where form,
+    # bench/demo_host.py).
     # NaN and +-inf fail both comparisons, so ``ok`` is also the finiteness check.
     m = d.astype(np.float64)
     m *= schema.DEPTH_SCALE
