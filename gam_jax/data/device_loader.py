@@ -481,7 +481,7 @@ def make_frames_fn(geometry, crops, size: int, with_depth: bool):
 
 
 SPLITS = ("train", "holdout")
-HOLDOUT_STREAM = 0x401D  # generator id of the held-out split's draws
+HOLDOUT_STREAM = 0x401D  # generator id of the held-out split's draws (> any batch size)
 
 
 def holdout_rows(table: dict, num_sources: int, fraction: float, seed: int) -> np.ndarray:
@@ -492,7 +492,7 @@ def holdout_rows(table: dict, num_sources: int, fraction: float, seed: int) -> n
     whatever the batch size or the step."""
     ep, ds = table["episode_id"], table["dataset_id"]
     held = np.zeros(len(ep), bool)
-    rng = np.random.default_rng([seed % (1 << 63), HOLDOUT_STREAM])
+    rng = np.random.default_rng([seed % (1 << 63), HOLDOUT_STREAM, 0, 0, 0])  # no batch's
     for d in range(num_sources):
         eps = np.unique(ep[ds == d])
         if len(eps) < 2:
@@ -520,6 +520,11 @@ class DeviceLoader:
         self.cfg = cfg = pipeline.cfg
         self.split = split
         self.batch_size = batch_size or cfg.batch_size
+        if cfg.holdout > 0 and self.batch_size >= HOLDOUT_STREAM:
+            raise ValueError(
+                f"DataConfig.holdout with a per-process batch of {self.batch_size}: at most "
+                f"{HOLDOUT_STREAM - 1} (the held-out stream's generator ids sit above it)"
+            )
         self.step = 0
         self.skipped: collections.Counter[str] = collections.Counter(pipeline.skipped)
         self.last_meta: BatchMeta | None = None
@@ -566,9 +571,11 @@ class DeviceLoader:
         return DeviceLoader(self.pipeline, batch_size=self.batch_size, split="holdout")
 
     def _seed(self, *ids: int) -> list[int]:
-        # The held-out stream draws from generators no training batch uses.
+        # The held-out stream draws from generators no training batch uses: (seed, step,
+        # STREAM) and (seed, step, i, STREAM) against the training's (seed, step) and
+        # (seed, step, i) with i < batch size < STREAM.
         stream = [] if self.split == "train" else [HOLDOUT_STREAM]
-        return [self.pipeline.seed % (1 << 63), *stream, *ids]
+        return [self.pipeline.seed % (1 << 63), *ids, *stream]
 
     def rows(self, step: int) -> np.ndarray:
         """(B,) table rows of the batch of ``step``: dataset by probability, then uniform."""
