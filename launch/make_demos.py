@@ -23,8 +23,8 @@ import os
 import sys
 import time
 
-# Finished episodes that may wait for the writer thread (each holds its frames: ~15 MB for
-# 120 steps of two 96 px views with float depth).
+# Finished episodes that may wait for the writer thread (each holds its frames: ~11 MB for
+# 120 steps of two 96 px views, depth in uint16 mm).
 WRITE_AHEAD = 32
 
 
