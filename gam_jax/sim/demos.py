@@ -104,10 +104,16 @@ def rollouts(
         # unfinished worlds' steps; depth is kept as uint16 millimetres).
         bufs: dict[int, dict[str, list[np.ndarray]]] = {j: {} for j in np.flatnonzero(real)}
         ran = 0
-        for _ in range(0, budget, chunk):
+        nxt = env.run_expert(s, mem, steps=chunk, record=True)
+        for c0 in range(0, budget, chunk):
             if not bufs:
                 break
-            s, mem, acts, obs, _ = env.run_expert(s, mem, steps=chunk, record=True)
+            s, mem, acts, obs, _ = nxt
+            # The next chunk is dispatched before this one's host work (the copies below and
+            # the writer's), so the device simulates while the host works; at a batch's end
+            # one chunk more than needed is simulated and dropped.
+            if c0 + chunk < budget:
+                nxt = env.run_expert(s, mem, steps=chunk, record=True)
             ran += chunk
             report(chunk)
             obs = {k: np.asarray(v) for k, v in obs.items()}
