@@ -2,9 +2,11 @@
 # Source in a device script (after defining `say`): the compile caches of Warp (its CUDA
 # kernels: ~230 s of a fresh H100's first simulator build) and XLA (executables) in /tmp,
 # so a second call on the warm machine reads them.
-#   caches_in    unpacks .whlcache/caches.tar.xz (what an earlier call returned) if carried
-#   caches_out   returns them as $OUT/caches.tar.xz: both, else Warp's alone when both are
-#                over the 16 MB a returned file may be (the larger saving), else nothing
+#   caches_in    unpacks .whlcache/caches.tar.xz and caches_xla.tar.xz (what an earlier call
+#                returned) if carried
+#   caches_out   returns them as $OUT/caches.tar.xz: both in one file, else Warp's there and
+#                XLA's as $OUT/caches_xla.tar.xz when both are over the 16 MB a returned file
+#                may be (each only if it fits)
 # CACHES=0 turns both off (the caches still live in /tmp for this call).
 export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warp_cache}
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/gam_jax_xla_cache}
@@ -13,9 +15,19 @@ export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/gam_jax_xla_c
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=${XLA_CACHE_MIN_S:-5}
 
 caches_in() {
-  if [ "${CACHES:-1}" = 1 ] && [ -f .whlcache/caches.tar.xz ] && [ ! -d "$WARP_CACHE_PATH" ]; then
-    tar -xJf .whlcache/caches.tar.xz -C /tmp && say "compile caches from .whlcache: $(du -sh /tmp/warp_cache /tmp/gam_jax_xla_cache 2>/dev/null | tr '\n\t' '  ')"
-  fi
+  [ "${CACHES:-1}" = 1 ] || return 0
+  local f
+  # caches.tar.xz (Warp's, or both), caches_xla.tar.xz; /tmp/whlcache/ holds what an earlier
+  # call on the warm machine parked there (an XLA cache does not fit one call beside the rest:
+  # run(carry=[".whlxla"], command="mkdir -p /tmp/whlcache && cp .whlxla/* /tmp/whlcache/")).
+  for f in .whlcache/caches*.tar.xz /tmp/whlcache/caches*.tar.xz; do
+    [ -f "$f" ] || continue
+    case $f in
+      *caches_xla.tar.xz) [ -d "$JAX_COMPILATION_CACHE_DIR" ] && continue ;;
+      *) [ -d "$WARP_CACHE_PATH" ] && continue ;;
+    esac
+    tar -xJf "$f" -C /tmp && say "compile caches from $f: $(du -sh /tmp/warp_cache /tmp/gam_jax_xla_cache 2>/dev/null | tr '\n\t' '  ')"
+  done
 }
 
 # warp_modules: the number of modules in Warp's kernel cache (a module's folder holds its
@@ -27,12 +39,17 @@ warp_new_since() { find "$WARP_CACHE_PATH" -mindepth 2 -maxdepth 2 -type d -newe
 
 caches_out() {
   [ "${CACHES:-1}" = 1 ] && [ "$WARP_CACHE_PATH" = /tmp/warp_cache ] || return 0
-  local dirs sz
-  for dirs in "warp_cache gam_jax_xla_cache" "warp_cache"; do
-    # shellcheck disable=SC2086  # the list splits on purpose
-    (cd /tmp && tar -cf - $dirs 2>/dev/null | xz -3 -T4 > "$OUT/caches.tar.xz")
-    sz=$(stat -c %s "$OUT/caches.tar.xz" 2>/dev/null || echo 0)
-    if [ "$sz" -le 16000000 ]; then say "compile caches returned ($dirs): caches.tar.xz, $sz bytes (carry it back in .whlcache/)"; return 0; fi
-    say "caches.tar.xz of $dirs is $sz bytes, over 16 MB: not returned"; rm -f "$OUT/caches.tar.xz"
-  done
+  _pack() {  # _pack FILE DIRS...: FILE under $OUT if it fits the 16 MB a returned file may be
+    local file=$1 sz; shift
+    # shellcheck disable=SC2068  # the list splits on purpose
+    (cd /tmp && tar -cf - $@ 2>/dev/null | xz -3 -T4 > "$OUT/$file")
+    sz=$(stat -c %s "$OUT/$file" 2>/dev/null || echo 0)
+    if [ "$sz" -le 16000000 ]; then say "compile caches returned ($*): $file, $sz bytes (carry it back in .whlcache/)"; return 0; fi
+    say "$file of $* is $sz bytes, over 16 MB: not returned"; rm -f "$OUT/$file"; return 1
+  }
+  # Both in one file; else Warp's (the larger saving on a fresh machine) and XLA's apart.
+  _pack caches.tar.xz warp_cache gam_jax_xla_cache && return 0
+  _pack caches.tar.xz warp_cache
+  [ -d /tmp/gam_jax_xla_cache ] && _pack caches_xla.tar.xz gam_jax_xla_cache
+  return 0
 }

@@ -23,7 +23,7 @@
 # and the demonstrations in $WORKROOT/data (FRESH_DATA=1 writes its own).
 #
 # What the device image lacks and this script needs (it checks first and exits 3 naming them,
-# $OUT/preflight.json):
+# $OUT/preflight.json, returned when it stops the call):
 #   mujoco, mujoco.mjx, warp, tyro   the carried chunks of bench/device_sim_env.sh (.whl1, .whl2)
 #   grain, array_record, simplejpeg  .whlgrain via bench/device_grain_env.sh (its pillow,
 #                                    psutil, fsspec and zipp wheels are skipped: the image has them)
@@ -68,7 +68,10 @@ say "environment"
 if ! $PY -c "import mujoco, warp" 2>/dev/null; then source bench/device_sim_env.sh || exit 3; fi
 [ -d .whlcore ] && source bench/device_env.sh
 [ -d .whlgrain ] && source bench/device_grain_env.sh
-GAM_NO_TF_LOG= $PY - "$OUT/preflight.json" <<'PY' || exit 3  # its own probe of tensorflow is not the run's
+# The preflight's JSON comes back only when it stops the call (the call returns 8 files).
+mkdir -p "${WORKROOT:-/tmp/first_hour}"
+PREFLIGHT=${WORKROOT:-/tmp/first_hour}/preflight.json
+GAM_NO_TF_LOG= $PY - "$PREFLIGHT" <<'PY' || { cp "$PREFLIGHT" "$OUT/" 2>/dev/null; exit 3; }  # its own probe of tensorflow is not the run's
 import importlib, importlib.util, json, sys
 need = ["jax", "flax", "optax", "orbax.checkpoint", "tyro", "mujoco", "mujoco.mjx", "warp",
         "grain", "array_record.python.array_record_module", "simplejpeg", "msgpack", "PIL",
