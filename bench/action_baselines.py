@@ -61,6 +61,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     from gam_jax.train import config as train_config
     from gam_jax.train.data import make_loader
+    from gam_jax.utils.cli import split_preset
 
     argv = list(sys.argv[1:] if argv is None else argv)
     batches = 20
@@ -68,11 +69,7 @@ def main(argv: list[str] | None = None) -> dict:
         i = argv.index("--batches")
         batches = int(argv[i + 1])
         del argv[i : i + 2]
-    preset = "first-hour-gpu"
-    if "--preset" in argv:
-        i = argv.index("--preset")
-        preset = argv[i + 1]
-        del argv[i : i + 2]
+    preset, argv = split_preset(argv, "first-hour-gpu")
     cfg = tyro.cli(train_config.TrainConfig, default=train_config.get_config(preset), args=argv)
     loader = make_loader(cfg, 0, process_index=0, process_count=1)
     sums: dict[str, float] = {}

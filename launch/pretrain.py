@@ -28,23 +28,9 @@ import sys
 import time
 from pathlib import Path
 
+from gam_jax.utils.cli import split_preset  # noqa: F401  (re-exported: launch scripts, tests)
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def split_preset(argv: list[str], default: str) -> tuple[str, list[str]]:
-    """``--preset NAME`` (or ``--preset=NAME``) taken out of ``argv``."""
-    out, preset, i = [], default, 0
-    while i < len(argv):
-        a = argv[i]
-        if a == "--preset" and i + 1 < len(argv):
-            preset, i = argv[i + 1], i + 2
-            continue
-        if a.startswith("--preset="):
-            preset = a.split("=", 1)[1]
-        else:
-            out.append(a)
-        i += 1
-    return preset, out
 
 
 def explicit_values(argv: list[str], fields: list[str]) -> dict[str, str]:

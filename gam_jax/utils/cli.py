@@ -54,6 +54,23 @@ USER_ERROR_TYPES: tuple[type[Exception], ...] = (
 )
 
 
+def split_preset(argv: list[str], default: str) -> tuple[str, list[str]]:
+    """``--preset NAME`` (or ``--preset=NAME``) taken out of ``argv``: (preset, the rest).
+    The entry points that start from a named TrainConfig preset share it."""
+    out, preset, i = [], default, 0
+    while i < len(argv):
+        a = argv[i]
+        if a == "--preset" and i + 1 < len(argv):
+            preset, i = argv[i + 1], i + 2
+            continue
+        if a.startswith("--preset="):
+            preset = a.split("=", 1)[1]
+        else:
+            out.append(a)
+        i += 1
+    return preset, out
+
+
 class UserError(Exception):
     """A mistake in the command line or the files it names; :func:`run` prints its message
     as one ``error:`` line and exits with status 2 (no traceback)."""
