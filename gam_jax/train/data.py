@@ -63,6 +63,20 @@ class SyntheticLoader:
         return {k: v[rows] for k, v in b.items()}
 
 
+def step_inputs(host: dict, cfg: TrainConfig, language, sharding) -> dict:
+    """A loader's batch as the train step takes it: the keys it reads
+    (:func:`gam_jax.train.step.model_batch`), the instructions embedded by ``language``
+    (when the model uses language), placed on the global ``sharding``. The trainer's batches
+    and the held-out loss's (:mod:`gam_jax.train.holdout`) go through it alike."""
+    from gam_jax.data.handoff import to_global
+    from gam_jax.train.step import model_batch
+
+    batch = model_batch(host, cfg.model)
+    if language is not None:
+        batch["language_emb"], batch["language_mask"] = language(host["language"])
+    return to_global(batch, sharding)
+
+
 def process_batch_size(cfg: TrainConfig, process_count: int) -> int:
     if cfg.batch_size % process_count:
         raise ValueError(

@@ -13,11 +13,11 @@ from __future__ import annotations
 import jax
 import numpy as np
 
-from gam_jax.data.handoff import to_global
 from gam_jax.models.gam import GAM
 from gam_jax.train import state as state_lib
 from gam_jax.train.config import TrainConfig
-from gam_jax.train.step import augmented, model_batch
+from gam_jax.train.data import step_inputs
+from gam_jax.train.step import augmented
 
 KEYS = ("loss", "loss_action", "loss_action_direct", "loss_feat", "loss_depth")
 
@@ -46,13 +46,9 @@ class HoldoutLoss:
         self._metrics = jax.jit(metrics)
 
     def batch(self, k: int) -> dict:
-        """Held-out batch ``k`` in the model stage layout, on the training sharding."""
+        """Held-out batch ``k`` as the train step takes it (on the training sharding)."""
         self.loader.step = k
-        host = next(self.loader)
-        b = model_batch(host, self.cfg.model)
-        if self.language is not None:
-            b["language_emb"], b["language_mask"] = self.language(host["language"])
-        return to_global(b, self.sharding)
+        return step_inputs(next(self.loader), self.cfg, self.language, self.sharding)
 
     def __call__(self, state) -> dict[str, float]:
         params = state_lib.full_params(state)

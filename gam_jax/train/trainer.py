@@ -32,7 +32,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gam_jax.data.handoff import to_global
 from gam_jax.models.da3.scan import stack_blocks
 from gam_jax.models.gam import GAM
 from gam_jax.train import checkpoints as ckpt_lib
@@ -44,7 +43,7 @@ from gam_jax.train import sharding as shard_lib
 from gam_jax.train import state as state_lib
 from gam_jax.train.config import TrainConfig
 from gam_jax.train.logging import Reporter, depth_panel
-from gam_jax.train.step import jit_step, make_step, model_batch
+from gam_jax.train.step import jit_step, make_step
 from gam_jax.utils import console
 from gam_jax.utils.config import from_dict, to_dict
 from gam_jax.utils.files import write_text_atomic
@@ -354,10 +353,7 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
                 break
             if "dataset_id" in host:
                 np.add.at(seen, np.clip(host["dataset_id"], 0, len(seen) - 1), 1)
-            batch = model_batch(host, cfg.model)
-            if language is not None:
-                batch["language_emb"], batch["language_mask"] = language(host["language"])
-            batch = to_global(batch, batch_sh)
+            batch = data_lib.step_inputs(host, cfg, language, batch_sh)
             if not compiled:  # the first call compiles (minutes for a large model)
                 reporter.message("compiling the train step...")
                 t_compile = time.time()
