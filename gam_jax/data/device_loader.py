@@ -36,6 +36,7 @@ from __future__ import annotations
 import collections
 import concurrent.futures
 import dataclasses
+import functools
 import json
 import logging
 import os
@@ -418,7 +419,9 @@ def _resize_crop_box(ch: int, cw: int, size: int) -> bool:
 
 
 def make_frames_fn(geometry, crops, size: int, with_depth: bool):
-    """The jitted ``(frames, image_ids, depth_ids, top, left) -> (images, depth, mask)``.
+    """The jitted ``(frames, image_ids, depth_ids, top, left) -> (images, depth, mask)``,
+    one per geometry: every loader of the same frames (the training one, its held-out
+    twin, one rebuilt on a resume) shares it and its compilation.
 
     Args:
       geometry: per view (h, w) of the stored frames, or None for a view without any.
@@ -429,6 +432,15 @@ def make_frames_fn(geometry, crops, size: int, with_depth: bool):
     frame), ``top`` / ``left`` (B, V) int32; out ``images`` (B, F, V, S, S, 3) uint8,
     ``depth`` (B, H, V, S, S) float32 and ``mask`` bool (None without depth).
     """
+
+    def key(xs):
+        return tuple(None if x is None else tuple(int(i) for i in x) for x in xs)
+
+    return _frames_fn(key(geometry), key(crops), int(size), bool(with_depth))
+
+
+@functools.cache
+def _frames_fn(geometry: tuple, crops: tuple, size: int, with_depth: bool):
     import jax
     import jax.numpy as jnp
 
