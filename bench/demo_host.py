@@ -8,7 +8,7 @@ what a chunk costs besides the simulation:
     python -m bench.demo_host --num-envs 200 --size 96 [--out demo_host.json]
 
 ``depth_to_mm`` is timed beside the plain definition it replaced (float64 ``where`` of
-``where``, 12x slower), ``copies`` is the per-world split of a chunk, ``write_episode`` one
+``where``, 1.7-2x slower in a steady loop), ``copies`` is the per-world split of a chunk, ``write_episode`` one
 ``SimRecordWriter.add_episode`` of a 120-step episode with its shard commit.
 """
 

@@ -115,57 +115,58 @@ timeout -s TERM -k 30 "$PRETRAIN_S" $PY launch/pretrain.py --preset "$PRESET" \
   --workdir "$WORK" --data.data-dir "$DATA" $LOSS_ARGS $LOG_ARGS \
   ${FIRST_HOUR_ARGS:-} 2>&1 | grep --line-buffered -v "^W[0-9]\{4\}\|^I[0-9]\{4\}" | tee "$OUT/pretrain_$VARIANT.log"
 say "pretrain.py exited ${PIPESTATUS[0]} (124: stopped by the budget)"
-# Records now (success null if there was no final evaluation), rewritten after the
-# evaluation below: a call cut during that evaluation still returns the training's record.
-$PY -m bench.first_hour "$WORK" --variant "$VARIANT" --out "$OUT/first_hour_$VARIANT.json" >/dev/null 2>&1
-# The newest policy directory and the final evaluation's settings, for the evaluations below.
+# The records after every stage (success null where no evaluation ran, "missing" says why):
+# a call cut during a later stage still returns what the earlier ones measured.
+records() {
+  cp "$WORK/report.json" "$OUT/run_report_$VARIANT.json" 2>/dev/null
+  cp "$WORK/eval/rollouts.png" "$OUT/rollouts_$VARIANT.png" 2>/dev/null
+  cp "$WORK/plots/loss.png" "$OUT/loss_$VARIANT.png" 2>/dev/null
+  $PY -m bench.first_hour "$WORK" --variant "$VARIANT" --out "$OUT/first_hour_$VARIANT.json"
+}
+records >/dev/null 2>&1
+# The newest policy directory, and in one Python start the launch/evaluate.py flags of the
+# run's final evaluation and of its training-scenes evaluation (nominal, the
+# demonstrations' scenes: --demo-layouts with their seed 0 and suite, no video).
 POLICY=$(ls -d "$WORK"/policy_* 2>/dev/null | awk -F_ '{print $NF, $0}' | sort -n | tail -1 | cut -d' ' -f2-)
-eval_args() {  # the run's final-evaluation settings as launch/evaluate.py flags
-  $PY -c "import sys
+{ read -r FINAL_ARGS; read -r SCENE_ARGS; } < <($PY -c "import sys
 from gam_jax.train.evaluation import final_sim_config
 from gam_jax.train.trainer import load_run_config
 c = load_run_config(sys.argv[1]); e = final_sim_config(c)
-print(' '.join(['--suite', e.suite, '--episodes', str(e.episodes), '--seed', str(e.seed),
-  '--num-envs', str(c.eval.num_envs), '--video-envs', str(e.video_envs), '--perturb', *e.perturb]))" "$WORK"
-}
+base = ['--suite', e.suite, '--episodes', str(e.episodes), '--num-envs', str(c.eval.num_envs)]
+print(' '.join(base + ['--seed', str(e.seed), '--video-envs', str(e.video_envs), '--perturb', *e.perturb]))
+print(' '.join(base + ['--seed', '0', '--video-envs', '0', '--demo-layouts', '--demo-suite', c.demos.suite]))" "$WORK" 2>/dev/null)
 if [ ! -f "$WORK/eval/report.json" ]; then
   # Training was cut short (SIGTERM: the trainer saved a policy directory) or failed: evaluate
   # the newest policy directory with what time is left, the same settings as the final one.
   LEFT=$(( BUDGET_S + ${EVAL_RESERVE_S:-90} - ($(date +%s) - START) ))
   if [ -n "$POLICY" ] && [ "$LEFT" -gt 30 ]; then
     say "no final evaluation: evaluating $POLICY ($LEFT s left)"
-    # shellcheck disable=SC2046  # the flag list splits on purpose
-    timeout -s TERM "$LEFT" $PY launch/evaluate.py "$POLICY" $(eval_args) --out "$WORK/eval" 2>&1 \
+    # shellcheck disable=SC2086  # the flag list splits on purpose
+    timeout -s TERM "$LEFT" $PY launch/evaluate.py "$POLICY" ${FINAL_ARGS:-} --out "$WORK/eval" 2>&1 \
       | tee "$OUT/evaluate_$VARIANT.log"
     say "evaluate.py exited ${PIPESTATUS[0]}"
+    records >/dev/null 2>&1
   else
     say "no final evaluation and no time or policy for one (policy: ${POLICY:-none}, $LEFT s left)"
   fi
 fi
-# The same policy on the scenes of its own demonstrations (nominal, --demo-layouts with the
-# demonstrations' seed 0), with what is left of the evaluation reserve: success there and not
-# on the fresh scenes above says the policy memorised its scenes (TRAIN_SCENES=0: skip).
+# The same policy on the scenes of its own demonstrations, with what is left of the
+# evaluation reserve: success there and not on the fresh scenes above says the policy
+# memorised its scenes (TRAIN_SCENES=0: skip).
 LEFT=$(( BUDGET_S + ${EVAL_RESERVE_S:-90} - ($(date +%s) - START) ))
-if [ "${TRAIN_SCENES:-1}" = 1 ] && [ -n "$POLICY" ] && [ "$LEFT" -gt 30 ]; then
+if [ "${TRAIN_SCENES:-1}" = 1 ] && [ -n "$POLICY" ] && [ -n "${SCENE_ARGS:-}" ] && [ "$LEFT" -gt 30 ]; then
   say "training scenes: evaluating $POLICY on its demonstrations' scenes ($LEFT s left)"
-  # shellcheck disable=SC2046
-  timeout -s TERM "$LEFT" $PY launch/evaluate.py "$POLICY" $(eval_args | sed 's/ --perturb.*//; s/--seed [0-9]*/--seed 0/; s/--video-envs [0-9]*/--video-envs 0/') \
-    --demo-layouts --demo-suite "$($PY -c "import sys
-from gam_jax.train.trainer import load_run_config
-print(load_run_config(sys.argv[1]).demos.suite)" "$WORK")" \
+  # shellcheck disable=SC2086
+  timeout -s TERM "$LEFT" $PY launch/evaluate.py "$POLICY" $SCENE_ARGS \
     --out "$WORK/eval_demo_layouts" 2>&1 | grep -v "it/s\|step/s" | tail -25
   say "evaluate.py --demo-layouts exited ${PIPESTATUS[0]}"
 fi
-cp "$WORK/report.json" "$OUT/run_report_$VARIANT.json" 2>/dev/null
-cp "$WORK/eval/rollouts.png" "$OUT/rollouts_$VARIANT.png" 2>/dev/null
-cp "$WORK/plots/loss.png" "$OUT/loss_$VARIANT.png" 2>/dev/null
 say "records"
-# Writes records also without an evaluation (success_rate null, "missing" says why).
-$PY -m bench.first_hour "$WORK" --variant "$VARIANT" --out "$OUT/first_hour_$VARIANT.json" || exit 4
+records || exit 4
 NEW=$(warp_new_since /tmp/warp_mark_$$)
 say "Warp's kernel cache: $WARP_CARRIED modules carried or left by an earlier call, $(echo "$NEW" | grep -c .) compiled in this call${NEW:+:}"
 [ -n "$NEW" ] && echo "$NEW" | head -20 | sed 's/^/   /'  # a cold cache has ~57: the first 20
-# One file (the call returns 8 at most, 16 MB each): Warp's kernels and XLA's executables,
-# else Warp's alone (the CPU rehearsal's XLA cache alone was 53 MB).
+# Warp's kernels and XLA's executables in one file, else apart (bench/device_caches.sh; the
+# call returns 8 files at most, 16 MB each).
 caches_out
 say "done"
