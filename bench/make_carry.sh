@@ -9,7 +9,7 @@
 # (delete it to rebuild). Sizes are printed at the end: one call carries 64 MiB at most.
 # .whlcache/caches.tar.xz holds compile caches: the ones a device call of
 # bench/device_first_hour.sh returned in $OUT (copy it in by hand: Warp's kernels and that
-# card's XLA executables), or, built here by the part "warp" (~4 min), Warp's CUDA kernels
+# card's XLA executables), or, built here by the part "warp" (~6 min), Warp's CUDA kernels
 # for sm_90 (H100 / H200) alone, compiled on this CPU while the first hour's rehearsal runs
 # (bench/warp_aot/sitecustomize.py): the ~3 min a fresh GPU spends compiling them mostly go.
 set -euo pipefail
@@ -87,7 +87,7 @@ ref)
   find .ref/site -name __pycache__ -prune -exec rm -rf {} + ;;
 warp)
   [ -f .whlcache/caches.tar.xz ] && { say ".whlcache/caches.tar.xz exists"; continue; }
-  say ".whlcache: Warp's sm_90 kernels from a CPU rehearsal of the first hour (~4 min)"
+  say ".whlcache: Warp's sm_90 kernels from a CPU rehearsal of the first hour (~6 min)"
   have=$("$PY" -c 'import warp; print(warp.__version__)')
   [ "warp-lang==$have" = "$WARP_PIN" ] || { echo "make_carry warp: this Python has Warp $have," \
     "the device $WARP_PIN: the kernels would not match (install $WARP_PIN here)" >&2; exit 1; }
@@ -101,9 +101,12 @@ warp)
     WARP_AOT_LOG="$tmp/aot.log" WARP_CACHE_PATH="$tmp/cache/warp_cache" CACHES=0 \
     GAM_NO_TF_LOG="$tmp/no_tf.log" PYTHON="$PY" OUT="$tmp/out" WORKROOT="$tmp/w" BUDGET_S=3000 \
     FIRST_HOUR_ARGS="--steps 2 --batch-size 8 --demos.episodes 1 --demos.num-envs 10 \
-      --eval.final-episodes 1 --eval.num-envs 2 --eval.final-video-envs 2 --log.every 1" \
+      --eval.final-suite lift_can --eval.final-episodes 1 --eval.num-envs 2 \
+      --eval.final-video-envs 2 --log.every 1" \
     bash bench/device_first_hour.sh > "$tmp/run.log" 2>&1 \
     || { tail -30 "$tmp/run.log" >&2; echo "make_carry warp: the rehearsal failed ($tmp/run.log)" >&2; exit 1; }
+  # The demonstrations step every task; one evaluated task suffices: the modules do not
+  # depend on the task, the number of worlds or the image side (bench/NOTES.md).
   # Only the modules built for the GPU travel (not the CPU objects of the rehearsal itself).
   (cd "$tmp/cache/warp_cache"/*/ && for d in */; do ls "$d" | grep -q '\.sm90\.' || rm -rf "$d"; done)
   n=$(find "$tmp/cache" -name '*.sm90.cubin' | wc -l)
