@@ -95,6 +95,8 @@ def records(run: Path, variant: str, env: dict) -> list[dict]:
         "total_minutes": round(sum(stages.values()) / 60, 2) if stages else None,
         "checkpoint": (ev or {}).get("checkpoint"),
         "eval_seed": _seed(ev or {}),
+        # DataConfig.holdout: the held-out and the fixed training batches' losses by step.
+        **({"holdout": summary["holdout"]} if summary.get("holdout") else {}),
         **({"missing": missing} if missing else {}),
         **env,
     }

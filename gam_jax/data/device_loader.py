@@ -582,6 +582,12 @@ class DeviceLoader:
         decoded frames: its own generators, its ``step`` chooses the batch."""
         return DeviceLoader(self.pipeline, batch_size=self.batch_size, split="holdout")
 
+    def fixed(self) -> DeviceLoader:
+        """A second loader of this one's split over the same frames, whose ``step`` chooses
+        the batch (batch k is the one this loader gives at step k), leaving this one's
+        position alone: the held-out loss's training batches."""
+        return DeviceLoader(self.pipeline, batch_size=self.batch_size, split=self.split)
+
     def _seed(self, *ids: int) -> list[int]:
         # The held-out stream draws from generators no training batch uses: (seed, step,
         # STREAM) and (seed, step, i, STREAM) against the training's (seed, step) and

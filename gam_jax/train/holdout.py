@@ -5,7 +5,9 @@ A behaviour-cloning policy can fit its training windows far better than it gener
 the same model on windows of episodes it never trains on, logged beside the training loss,
 says when it starts to memorise. The held-out batches are the same ones at every
 evaluation (batch k of the held-out stream) and go through the training step's
-augmentation, so the two losses differ only in the episodes.
+augmentation. The same count of fixed training batches (batch k of the training stream) is
+measured beside them with the same parameters and key (``holdout/train_*``), so the gap
+between the two is the episodes' alone, not the logged training loss's lag or noise.
 """
 
 from __future__ import annotations
@@ -23,8 +25,9 @@ KEYS = ("loss", "loss_action", "loss_action_direct", "loss_feat", "loss_depth")
 
 
 class HoldoutLoss:
-    """``holdout(state) -> {"holdout/loss_action": ..., ...}``: the mean training-loss
-    metrics (:data:`KEYS`) of ``cfg.log.holdout_batches`` held-out batches.
+    """``holdout(state) -> {"holdout/loss_action": ..., "holdout/train_loss_action": ...}``:
+    the mean training-loss metrics (:data:`KEYS`) of ``cfg.log.holdout_batches`` held-out
+    batches, and (``train_`` prefix) of as many fixed training batches.
 
     Args:
       cfg: the run's config (``data.holdout > 0``, device backend).
@@ -35,7 +38,7 @@ class HoldoutLoss:
 
     def __init__(self, cfg: TrainConfig, loader, language, batch_sharding):
         self.cfg, self.language, self.sharding = cfg, language, batch_sharding
-        self.loader = loader.holdout()
+        self.loaders = {"": loader.holdout(), "train_": loader.fixed()}
         model = GAM(cfg.model)
         augment = cfg.data.augment if cfg.data.augment.on_device else None
 
@@ -45,13 +48,18 @@ class HoldoutLoss:
 
         self._metrics = jax.jit(metrics)
 
-    def batch(self, k: int) -> dict:
-        """Held-out batch ``k`` as the train step takes it (on the training sharding)."""
-        self.loader.step = k
-        return step_inputs(next(self.loader), self.cfg, self.language, self.sharding)
+    def batch(self, k: int, prefix: str = "") -> dict:
+        """Held-out batch ``k`` (``prefix`` "train_": fixed training batch ``k``) as the
+        train step takes it (on the training sharding)."""
+        loader = self.loaders[prefix]
+        loader.step = k
+        return step_inputs(next(loader), self.cfg, self.language, self.sharding)
 
     def __call__(self, state) -> dict[str, float]:
         params = state_lib.full_params(state)
-        rows = [self._metrics(params, self.batch(k)) for k in range(self.cfg.log.holdout_batches)]
-        rows = jax.device_get(rows)
-        return {f"holdout/{k}": float(np.mean([r[k] for r in rows])) for k in KEYS}
+        out = {}
+        for prefix in self.loaders:
+            n = self.cfg.log.holdout_batches
+            rows = jax.device_get([self._metrics(params, self.batch(k, prefix)) for k in range(n)])
+            out |= {f"holdout/{prefix}{k}": float(np.mean([r[k] for r in rows])) for k in KEYS}
+        return out

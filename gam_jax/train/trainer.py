@@ -262,6 +262,7 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
     # The loss of every step of the run, earlier calls included (kept in the checkpoints'
     # meta, so a resume from any checkpoint has exactly the history of its steps).
     losses: dict[int, float] = loss_history(meta) if resumed is not None else {}
+    held: dict[int, dict[str, float]] = {}  # this call's held-out losses (summary.json)
     seen = np.zeros(len(getattr(loader, "names", [])) or 1, np.int64)
     step = start
     t_last, step_last = time.time(), start
@@ -396,10 +397,13 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
                 t_hold = time.time()
                 h = holdout(state)
                 t_last += time.time() - t_hold  # not part of the next steps' step_ms
+                held[step] = h
                 reporter.scalars(step, h, console=False)
                 reporter.message(
                     f"held-out episodes at step {step}: loss_action "
-                    f"{h['holdout/loss_action']:.4g} (loss {h['holdout/loss']:.4g})"
+                    f"{h['holdout/loss_action']:.4g} (loss {h['holdout/loss']:.4g}); "
+                    f"training episodes, as many fixed batches: loss_action "
+                    f"{h['holdout/train_loss_action']:.4g} (loss {h['holdout/train_loss']:.4g})"
                 )
             done = step == cfg.steps
             sig = _agree(signals.received, step, cfg.log.every, pcount)
@@ -433,6 +437,10 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
         "tensorboard": str(workdir / "tb") if cfg.log.tensorboard else None,
         "skipped_updates": int(state.skipped),
     }
+    if held:  # {"steps": [...], "holdout/loss_action": [...], ...}: DataConfig.holdout
+        summary["holdout"] = {"steps": sorted(held)} | {
+            k: [held[s][k] for s in sorted(held)] for k in held[min(held)]
+        }
     if is_main:
         write_text_atomic(workdir / "summary.json", json.dumps(summary, indent=1) + "\n")
     return summary

@@ -172,6 +172,11 @@ def test_holdout_keeps_whole_episodes_out_of_training(ar_root):
     # Held-out batch k is the same batch every time it is asked for.
     hold.step = 0
     np.testing.assert_array_equal(np.asarray(next(hold)["images"]), np.asarray(b["images"]))
+    # fixed(): training batch k on demand, the training loader's position untouched.
+    fixed = train.fixed()
+    fixed.step = 3
+    np.testing.assert_array_equal(fixed.rows(3), train.rows(3))
+    assert not held[fixed.rows(3)].any() and train.step == 1
     # Without holdout the sampling is the grain-parity one: rows of every episode.
     plain = device_loader.DeviceLoader(
         device_loader.build(dataclasses.replace(cfg, holdout=0.0), progress=False, threads=2)

@@ -70,3 +70,10 @@ def test_logs_the_loss_of_held_out_episodes(tmp_path, records, t5_dir, capsys):
     assert [ln.split(" at step ")[1].split(":")[0] for ln in lines] == ["2", "4"]
     values = [float(ln.split("loss_action ")[1].split()[0]) for ln in lines]
     assert all(np.isfinite(v) and v > 0 for v in values)
+    # summary.json keeps the curve, held-out and fixed training batches, as printed.
+    h = json.loads((tmp_path / "h" / "summary.json").read_text())["holdout"]
+    assert h["steps"] == [2, 4]
+    np.testing.assert_allclose(h["holdout/loss_action"], values, rtol=1e-3)
+    train_values = [float(ln.split("loss_action ")[2].split()[0]) for ln in lines]
+    np.testing.assert_allclose(h["holdout/train_loss_action"], train_values, rtol=1e-3)
+    assert h["holdout/train_loss_action"] != h["holdout/loss_action"]
