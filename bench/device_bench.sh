@@ -13,7 +13,11 @@
 # Knobs (env): BENCH_SECONDS (total, default 560); MATMUL_END / JAX_END / TORCH_END (phase
 # ends in s from the start, default 110 / 325 / total-40); PROFILE=1 (jax.profiler trace
 # of batch-1 steps -> $OUT/profile.tgz); JAX_POINTS / TORCH_POINTS (BATCH:HISTORY lists);
-# EXTRA_XLA_FLAGS (added to XLA_FLAGS of the JAX inference runs only); MATMUL_ARGS /
+# EXTRA_XLA_FLAGS (added to XLA_FLAGS of the JAX inference runs only); REPEAT_XLA_FLAGS /
+# REPEAT_TAG (added to the JAX repeat's flags only, and its records' tag, "repeat": one call
+# then compares a flag set with the JAX phase's batch 1); DISPATCH_END (a phase of
+# bench/dispatch.py ending there: the host's cost of a jit call by argument count; 0 = none,
+# the default; -> $OUT/dispatch.json); MATMUL_ARGS /
 # JAX_ARGS / TORCH_ARGS (appended to each script's arguments: later ones win). CPU smoke
 # test of this script: see bench/NOTES.md.
 set -u
@@ -51,6 +55,10 @@ phase() {
 phase matmul "${MATMUL_END:-110}" python3 bench/matmul.py --timeout 60 \
   --out "$OUT/matmul.json" ${MATMUL_ARGS:-}
 
+if [ "${DISPATCH_END:-0}" -gt 0 ]; then
+  phase dispatch "$DISPATCH_END" python3 bench/dispatch.py --out "$OUT/dispatch.json"
+fi
+
 # Unquoted echo trims: XLA reads a blank XLA_FLAGS as a file name and aborts.
 JAX_XLA_FLAGS="$(echo ${XLA_FLAGS:-} ${EXTRA_XLA_FLAGS:-})"
 PROF=""
@@ -64,9 +72,11 @@ phase torch "${TORCH_END:-$((TOTAL - 40))}" python3 bench/inference_torch.py \
   --points "${TORCH_POINTS:-1:1,1:4,64:1}" --calls 300 --out "$OUT/inference_torch.json" \
   ${TORCH_ARGS:-}
 
-# Same compiled executable from the persistent cache: seconds, not a recompile.
-phase jax_repeat "$TOTAL" env XLA_FLAGS="$JAX_XLA_FLAGS" python3 bench/inference.py \
-  --points 1:1 --attn cudnn --calls 300 --tag repeat \
+# Same compiled executable from the persistent cache: seconds, not a recompile (unless
+# REPEAT_XLA_FLAGS changes the flags: then a compile, and the comparison of the two).
+REPEAT_FLAGS="$(echo $JAX_XLA_FLAGS ${REPEAT_XLA_FLAGS:-})"
+phase jax_repeat "$TOTAL" env XLA_FLAGS="$REPEAT_FLAGS" python3 bench/inference.py \
+  --points 1:1 --attn cudnn --calls 300 --tag "${REPEAT_TAG:-repeat}" \
   --flops-from bench/results/gam_giant_flops.json --out "$OUT/inference_jax_repeat.json" \
   ${JAX_ARGS:-}
 
