@@ -23,12 +23,12 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:  # run as a script from anywhere
     sys.path.insert(0, str(ROOT))
 
+from bench.stages import say  # noqa: E402
+from bench.timing import stats_ms  # noqa: E402
 from gam_jax.utils.files import write_text_atomic  # noqa: E402
 
 
@@ -56,12 +56,11 @@ def measure(n: int, calls: int) -> dict:
     value = float(outs[-1])
     if value != n * (n - 1) / 2:
         raise RuntimeError(f"dispatch benchmark: wrong sum {value} for {n} arrays")
-    b = np.asarray(blocking) * 1e3
     return {
         "arrays": n,
         "compile_s": round(compile_s, 3),
-        "blocking_median_ms": float(np.median(b)),
-        "blocking_p90_ms": float(np.percentile(b, 90)),
+        # blocking_n, blocking_median_ms, blocking_p90_ms, ... (bench.timing.stats_ms)
+        **{f"blocking_{k}": v for k, v in stats_ms(blocking).items()},
         "pipelined_mean_ms": pipelined * 1e3,
         "calls": calls,
     }
@@ -75,7 +74,6 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     import jax
 
-    t_start = time.time()
     dev = jax.devices()[0]
     record = {
         "name": "jit_dispatch_by_argument_count",
@@ -90,11 +88,9 @@ def main(argv=None) -> int:
         p = measure(n, args.calls)
         record["points"].append(p)
         write_text_atomic(args.out, json.dumps(record, indent=1) + "\n")
-        print(
-            f"[{time.time() - t_start:6.1f} s] dispatch: {n} arrays: blocking "
-            f"{p['blocking_median_ms']:.3f} ms (p90 {p['blocking_p90_ms']:.3f}), pipelined "
-            f"{p['pipelined_mean_ms']:.3f} ms a call",
-            flush=True,
+        say(
+            f"dispatch: {n} arrays: blocking {p['blocking_median_ms']:.3f} ms "
+            f"(p90 {p['blocking_p90_ms']:.3f}), pipelined {p['pipelined_mean_ms']:.3f} ms a call"
         )
     return 0
 
