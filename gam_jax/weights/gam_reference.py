@@ -438,6 +438,13 @@ def config_to_reference(
         from it too, so name the DA3 that training started from.
     """
     b, p, h, lc = config.backbone, config.predictor, config.action_head, config.loss
+    off = [k for k in ("proprio_input", "prev_action_input") if not getattr(config, k)]
+    if off:
+        raise ValueError(
+            f"GAMConfig.{'/'.join(off)}=False has no reference equivalent (the reference "
+            "always feeds both); its policy would read inputs this one never trained on. "
+            "Export with --format torch (gam_jax.export.torch_runtime) instead."
+        )
     if config.split_layer != b.alt_start - 1:
         raise ValueError(
             f"config_to_reference: split_layer={config.split_layer} cannot be written; the "

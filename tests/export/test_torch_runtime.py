@@ -9,7 +9,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.export.common import TEXTS, N, language, observations, rel_err, runtime_rollout
+from tests.export.common import (
+    TEXTS,
+    N,
+    jax_rollout,
+    language,
+    observations,
+    rel_err,
+    runtime_rollout,
+)
 
 torch = pytest.importorskip("torch")
 
@@ -216,3 +224,29 @@ def test_files_are_checked_against_the_manifest(torch_export, tmp_path):
     (copy / files.MANIFEST_FILE).unlink()
     with pytest.raises(FileNotFoundError, match=r"manifest\.json not found"):
         load(copy)
+
+
+def test_inputs_switched_off_export_and_match(tiny, tmp_path):
+    """A policy trained with ``proprio_input`` and ``prev_action_input`` off: the torch
+    runtime zeroes the same inputs (its config carries the switches) and matches the JAX
+    policy; the reference checkpoint format, which cannot express them, refuses by name."""
+    from gam_jax.export import export
+    from gam_jax.policy import save_policy
+    from gam_jax.weights.gam_reference import config_to_reference
+    from tests.policy.tiny import ACTION_STATS, PROPRIO_STATS
+
+    cfg0, params = tiny[:2]
+    cfg = cfg0.replace(proprio_input=False, prev_action_input=False)
+    policy = save_policy(
+        tmp_path / "run" / "policy_3", cfg, params, ACTION_STATS, PROPRIO_STATS,
+        t5="t5-test", tokenizer="bytes",
+    )  # fmt: skip
+    export(policy, "torch", tmp_path / "torch")
+    got = _run(load(tmp_path / "torch", num_envs=N))
+    want = jax_rollout(cfg, params, observations(), language)
+    assert rel_err(got["norm"], want["norm"]) <= 1e-4
+    # ... and the switches act: the policy with the inputs on acts differently.
+    on = jax_rollout(cfg0, params, observations(), language)
+    assert np.abs(on["norm"] - want["norm"]).max() > 1e-3
+    with pytest.raises(ValueError, match="proprio_input/prev_action_input=False"):
+        config_to_reference(cfg)

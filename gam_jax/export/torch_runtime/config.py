@@ -124,6 +124,8 @@ class ModelSpec:
     head_blocks: int
     head_chunk_embed: bool  # chunk_position_encoding == "learned"
     head_norm_eps: float
+    proprio_input: bool = True  # False: the predictor's proprio input is zeros
+    prev_action_input: bool = True  # False: its previous-chunk input is zeros
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], where: str = "model") -> ModelSpec:
@@ -147,6 +149,9 @@ class ModelSpec:
             head_blocks=int(hw("num_blocks")),
             head_chunk_embed=str(hw("chunk_position_encoding")) == "learned",
             head_norm_eps=float(hw("norm_eps")),
+            # Absent from configs written before these existed: the inputs were on.
+            proprio_input=bool(d.get("proprio_input", True)),
+            prev_action_input=bool(d.get("prev_action_input", True)),
         )
         if spec.image_size % backbone.patch_size:
             raise ValueError(f"{where}.image_size {spec.image_size} is not a multiple of 14")

@@ -303,6 +303,10 @@ class Predictor(nn.Module):
         inp = self.in_proj.mlp(self.in_proj.norm(tokens.to(dt)))
         ctx = (inp + self.type_embed[types]) * view_valid[..., None, None].to(dt)
         ctx = ctx.reshape(b, s, v * n, -1)
+        if not s_.proprio_input:  # GAMConfig.proprio_input / prev_action_input
+            proprio = torch.zeros_like(proprio)
+        if not s_.prev_action_input:
+            prev_actions = torch.zeros_like(prev_actions)
         prop = self.proprio_token_proj(proprio.to(dt)) + self.type_embed[TYPE_PROPRIO]
         act = self.action_history_proj(prev_actions.reshape(b, s, -1).to(dt))
         act = act + self.type_embed[TYPE_ACTION]

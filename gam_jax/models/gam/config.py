@@ -259,6 +259,13 @@ class GAMConfig:
         the split. In ``(split_layer, backbone.depth]``: blocks up to the split run under
         ``stop_gradient`` (as in the reference), so they cannot train; ``depth`` freezes
         every block.
+      proprio_input, prev_action_input: feed the predictor the step's proprio / previous
+        chunk (True, the paper). False zeroes that input in training and at inference
+        alike (its token stays, so the geometry and the weights are unchanged): with a
+        slow expert the history alone predicts most of a chunk (``bench.action_baselines``'
+        ``history_mlp``), so a policy can fit its demonstrations without locating the
+        object, then fail from an episode's first chunk (behaviour cloning's copycat
+        problem).
       predictor, action_head, loss: sub-configs.
     """
 
@@ -273,6 +280,8 @@ class GAMConfig:
     deep_causal_mask: bool = True
     train_backbone_extras: bool = False
     freeze_blocks_before: int | None = None
+    proprio_input: bool = True
+    prev_action_input: bool = True
     predictor: PredictorConfig = dataclasses.field(default_factory=PredictorConfig)
     action_head: ActionHeadConfig = dataclasses.field(default_factory=ActionHeadConfig)
     loss: LossConfig = dataclasses.field(default_factory=LossConfig)

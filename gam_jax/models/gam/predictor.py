@@ -145,6 +145,11 @@ class Predictor(nn.Module):
         ctx = self.in_proj(tokens.astype(dt)) + type_embed[jnp.asarray(self._token_types())]
         ctx = ctx * view_valid[..., None, None].astype(dt)
         ctx = ctx.reshape(b, s, v * n, -1)
+        # Inputs switched off by the config are zeros here, in training and at inference.
+        if not g.proprio_input:
+            proprio = jnp.zeros_like(proprio)
+        if not g.prev_action_input:
+            prev_actions = jnp.zeros_like(prev_actions)
         prop = self.proprio_proj(proprio.astype(dt)) + type_embed[TYPE_PROPRIO]
         act = self.action_proj(prev_actions.reshape(b, s, -1).astype(dt)) + type_embed[TYPE_ACTION]
         x = jnp.concatenate([ctx, prop[:, :, None], act[:, :, None]], axis=2)

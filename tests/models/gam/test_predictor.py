@@ -188,3 +188,32 @@ def test_config_errors_name_the_field():
         gam.get_config("gam-small").replace(
             backbone=gam.get_config("gam-small").backbone.replace(split_layer=5)
         )
+
+
+@pytest.mark.parametrize(
+    "field,key", [("prev_action_input", "prev_actions"), ("proprio_input", "proprio")]
+)
+def test_an_input_switched_off_is_ignored_and_only_that_one(field, key):
+    """``GAMConfig.<field>=False``: the outputs do not change with that input (zeroed inside
+    the predictor, so training and the policy's steps agree) but still do with the other."""
+    base = _config()
+    other = "proprio" if key == "prev_actions" else "prev_actions"
+    outs = {}
+    for on in (True, False):
+        cfg = base.replace(**{field: on})
+        params = _params(cfg)
+        fn = jax.jit(
+            lambda x, cfg=cfg, params=params: Predictor(cfg).apply({"params": params}, **x)
+        )
+        x = _inputs(cfg)
+        changed = dict(x, **{key: x[key] + 1.0})
+        moved = dict(x, **{other: x[other] + 1.0})
+        a, b, c = fn(x), fn(changed), fn(moved)
+        outs[on] = max(float(jnp.abs(a[k] - b[k]).max()) for k in ("next_tokens", "action_tokens"))
+        assert float(jnp.abs(a["action_tokens"] - c["action_tokens"]).max()) > 1e-3
+        if not on:  # the same as feeding zeros to the model with the input on
+            ref_cfg = base
+            zero = dict(x, **{key: np.zeros_like(x[key])})
+            ref = Predictor(ref_cfg).apply({"params": params}, **zero)
+            np.testing.assert_allclose(a["action_tokens"], ref["action_tokens"], atol=1e-6)
+    assert outs[True] > 1e-3 and outs[False] == 0.0, outs
