@@ -36,7 +36,8 @@
 # directory), EVAL_RESERVE_S (seconds kept for evaluating that policy when training was cut
 # short, and then for the training-scenes evaluation: 90; together inside a 600 s call), WORKROOT (/tmp/first_hour), FRESH_DATA (1: new
 # demonstrations per variant), TRAIN_SCENES (1: also evaluate the policy on its own
-# demonstrations' scenes, `launch/evaluate.py --demo-layouts`, when the reserve has time), FIRST_HOUR_ARGS (more pretrain.py flags), XLA_CACHE_MIN_S (5: the
+# demonstrations' scenes, `launch/evaluate.py --demo-layouts`, when the reserve has time), FIRST_HOUR_ARGS (more pretrain.py flags), RUN_TAG (a label for
+# a run of other flags on the same demonstrations), XLA_CACHE_MIN_S (5: the
 # shortest compile XLA's persistent cache keeps), CACHES (1: keep and return the caches). Each stage line
 # carries the seconds since the script started ("== [ 123 s] ..."), pretrain.py's own lines
 # the seconds since it started ("[   45 s] ..."). CPU rehearsal at tiny scale with TensorFlow
@@ -63,6 +64,9 @@ case "$VARIANT_ARG" in
   ablation) VARIANT=no-future-losses; LOSS_ARGS="--model.loss.lambda-feat 0 --model.loss.lambda-depth 0" ;;
   *) echo "usage: bash bench/device_first_hour.sh [full|ablation]" >&2; exit 2 ;;
 esac
+# RUN_TAG names a run of other FIRST_HOUR_ARGS beside an earlier one on a warm machine: its
+# own run directory and output files ("full-<tag>"), the same demonstrations.
+VARIANT=$VARIANT${RUN_TAG:+-$RUN_TAG}
 
 say "environment"
 if ! $PY -c "import mujoco, warp" 2>/dev/null; then source bench/device_sim_env.sh || exit 3; fi
