@@ -115,7 +115,10 @@ DATA=${WORKROOT:-/tmp/first_hour}/data   # shared by both variants on a warm mac
 PRETRAIN_S=$(( BUDGET_S - ($(date +%s) - START) ))
 say "$PRESET ($VARIANT): pretrain.py with $PRETRAIN_S s left of the ${BUDGET_S} s budget"
 # shellcheck disable=SC2086  # the flag lists split on purpose
-timeout -s TERM -k 30 "$PRETRAIN_S" $PY launch/pretrain.py --preset "$PRESET" \
+# --foreground: the budget's SIGTERM goes to pretrain.py alone. To the whole group (timeout's
+# default) it also ended ptxas mid-compile, and the trainer crashed before saving (2026-12-24;
+# the trainer now also saves when a side job fails after a signal).
+timeout --foreground -s TERM -k 30 "$PRETRAIN_S" $PY launch/pretrain.py --preset "$PRESET" \
   --workdir "$WORK" --data.data-dir "$DATA" $LOSS_ARGS $LOG_ARGS \
   ${FIRST_HOUR_ARGS:-} 2>&1 | grep --line-buffered -v "^W[0-9]\{4\}\|^I[0-9]\{4\}" | tee "$OUT/pretrain_$VARIANT.log"
 say "pretrain.py exited ${PIPESTATUS[0]} (124: stopped by the budget)"

@@ -320,6 +320,20 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
                 ckpts.wait()
                 policies.prune(workdir, set(ckpts.steps()) | {s})
 
+    def after_signal(what: str, fn, *args):
+        """``fn(*args)``, one of the step's side jobs (logging, evaluation); after a signal
+        its error is the stop, not the run's end: a SIGTERM to the whole process group (a
+        scheduler's, ``timeout``'s) also ends the compiler's subprocesses (ptxas), so a jit
+        that compiles just then fails ("ptxas exited with non-zero error code 15") while
+        the state is intact. One process only, as for the loader below."""
+        try:
+            return fn(*args)
+        except Exception:
+            if not signals.received or pcount > 1:
+                raise
+            log.exception("%s failed after %s; saving step %d", what, signals.received, step)
+            return None
+
     compiled = False
     try:
         # Policy directories lost to a kill between a checkpoint's commit and the policy's
@@ -390,13 +404,18 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
                 m["skipped_updates"] = float(state.skipped) if cfg.on_nonfinite == "skip" else 0.0
                 reporter.scalars(step, m)
             if cfg.log.depth_image_every and step % cfg.log.depth_image_every == 0:
-                _log_depth(reporter, cfg, state, batch, step)
+                after_signal("the depth image", _log_depth, reporter, cfg, state, batch, step)
             if cfg.eval.every and step % cfg.eval.every == 0:
-                reporter.scalars(step, evaluator(state))
+                ev = after_signal("the periodic evaluation", evaluator, state)
+                if ev is not None:
+                    reporter.scalars(step, ev)
             if holdout is not None and (step % cfg.log.holdout_every == 0 or step == cfg.steps):
                 t_hold = time.time()
-                h = holdout(state)
+                h = after_signal("the held-out loss", holdout, state)
                 t_last += time.time() - t_hold  # not part of the next steps' step_ms
+            else:
+                h = None
+            if h is not None:
                 held[step] = h
                 reporter.scalars(step, h, console=False)
                 reporter.message(

@@ -1,6 +1,7 @@
 """SIGTERM to the process group of a run on the grain backend with worker processes (what
 the device script's ``timeout -s TERM`` sends) ends in a saved checkpoint and policy
-directory of the step reached; a loader that fails after the signal still saves."""
+directory of the step reached; a loader, or a side job of the step (the depth image), that
+fails after the signal still saves."""
 
 from __future__ import annotations
 
@@ -120,3 +121,33 @@ def test_a_loader_failure_after_sigterm_is_the_stop(tmp_path, t5_dir, monkeypatc
     monkeypatch.setattr(data_lib.SyntheticLoader, "__next__", _failing_next(2, False))
     with pytest.raises(RuntimeError, match="terminated unexpectedly"):
         train(tiny.train_config(tmp_path / "other", steps=10, t5=t5_dir))
+
+
+def test_a_side_job_failing_after_sigterm_is_the_stop(tmp_path, t5_dir, monkeypatch):
+    """The group's SIGTERM also kills ptxas, so a jit the depth image compiles just then
+    fails (the first-hour call of 2026-12-24 lost its run to it); with the signal received
+    the trainer saves the step instead, without it the error stays the run's."""
+    import dataclasses
+
+    from gam_jax.train import trainer
+
+    def failing_depth(signal_first):
+        def _log_depth(*args):
+            if signal_first:
+                os.kill(os.getpid(), signal.SIGTERM)
+            raise RuntimeError("INTERNAL: ptxas exited with non-zero error code 15")
+
+        return _log_depth
+
+    def cfg(path):
+        c = tiny.train_config(path, steps=10, t5=t5_dir)
+        return dataclasses.replace(c, log=dataclasses.replace(c.log, depth_image_every=3))
+
+    monkeypatch.setattr(trainer, "_log_depth", failing_depth(True))
+    out = train(cfg(tmp_path))
+    assert out["stopped"] == "SIGTERM" and out["step"] == 3
+    assert (tmp_path / "checkpoints" / "3").is_dir()
+    assert (tmp_path / "policy_3" / "params.safetensors").is_file()
+    monkeypatch.setattr(trainer, "_log_depth", failing_depth(False))
+    with pytest.raises(RuntimeError, match="ptxas"):
+        train(cfg(tmp_path / "other"))
