@@ -442,13 +442,23 @@ def _demo() -> TrainConfig:
 def _first_hour_gpu() -> TrainConfig:
     """The demo loop sized for one GPU and one 10-minute call, from scratch (no DA3
     weights): everything but DA3's patch embedding and block 0 trains (split layer 0), 84
-    px, 400 demonstrations decoded into the accelerator's memory (the device data backend),
+    px, the images as the predictor's only observation, 400 demonstrations decoded into the accelerator's memory (the device data backend),
     batch 64, 4000 steps at lr 1e-3, 10 evaluation episodes per task and suite.
     docs/training.md ("The first hour") says why."""
     demo = _demo()
     model = gam.get_config("gam-small", image_size=84, history=2, chunk=8)
     bb = dataclasses.replace(model.backbone, split_layer=0)
-    model = model.replace(backbone=bb, predictor=demo.model.predictor)
+    # Neither the proprio nor the previous chunk feeds the predictor: with them the scripted
+    # expert's chunk follows from the history alone (an MLP on it reaches an L1 of 0.037 on
+    # held-out episodes), the policy fit its demonstrations without locating the objects
+    # and went to the same place in every layout: 10 % success on an H200, 18 % with both
+    # off (bench/NOTES.md, "The history predicts the chunk").
+    model = model.replace(
+        backbone=bb,
+        predictor=demo.model.predictor,
+        proprio_input=False,
+        prev_action_input=False,
+    )
     # The device backend: the GPU image has no TensorFlow, so the demonstrations are
     # written as episode records (make_demos --no-rlds --arrayrecord); their ~60k steps
     # (~5.5 GB decoded with depth) are decoded once into the GPU's memory and each batch is
