@@ -112,6 +112,12 @@ command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,memory.total,dri
 WORK=${WORKROOT:-/tmp/first_hour}/$VARIANT
 DATA=${WORKROOT:-/tmp/first_hour}/data   # shared by both variants on a warm machine
 [ "${FRESH_DATA:-0}" = 1 ] && DATA=${WORKROOT:-/tmp/first_hour}/data_$VARIANT
+# A run directory of an earlier call (the same RUN_TAG: this call resumes its checkpoint):
+# its evaluations and report are of an older policy, so they go aside and the records below
+# are this call's alone.
+for f in "$WORK/eval" "$WORK/eval_demo_layouts" "$WORK/report.json"; do
+  [ -e "$f" ] && mv "$f" "$f.before_$START" && say "moved aside: $f (an earlier call's)"
+done
 PRETRAIN_S=$(( BUDGET_S - ($(date +%s) - START) ))
 say "$PRESET ($VARIANT): pretrain.py with $PRETRAIN_S s left of the ${BUDGET_S} s budget"
 # shellcheck disable=SC2086  # the flag lists split on purpose
