@@ -84,15 +84,23 @@ def resolve_attn(impl: str, dtype: str) -> str:
 
 
 def model_config(args, attn: str, pred_attn: str, history: int):
-    return gam_config(args.config, args.dtype, attn, pred_attn, history, args.image_size)
+    return gam_config(args.config, args.dtype, attn, pred_attn, history, args.image_size, args.scan)
 
 
 def gam_config(
-    name: str, dtype: str, attn: str, pred_attn: str, history: int, image_size: int | None = None
+    name: str,
+    dtype: str,
+    attn: str,
+    pred_attn: str,
+    history: int,
+    image_size: int | None = None,
+    scan: bool = False,
 ):
     """The preset ``name`` computing and storing its params in ``dtype``, with the given
     attention implementations (backbone, predictor), history and image side (None: the
-    preset's). bench/eval_scale.py builds its policy from it too."""
+    preset's); ``scan``: the backbone's identical blocks as one ``lax.scan`` over stacked
+    params (fewer arrays for the jit call to hand over: 514 instead of GAM-Giant's 1,006).
+    bench/eval_scale.py builds its policy from it too."""
     from gam_jax.models import gam
 
     cfg = gam.get_config(name)
@@ -100,7 +108,7 @@ def gam_config(
     if image_size:
         over["image_size"] = image_size
     return cfg.replace(
-        backbone=cfg.backbone.replace(dtype=dtype, param_dtype=dtype, attn_impl=attn),
+        backbone=cfg.backbone.replace(dtype=dtype, param_dtype=dtype, attn_impl=attn, scan=scan),
         predictor=dataclasses.replace(cfg.predictor, dtype=dtype, attn_impl=pred_attn),
         **over,
     )
@@ -421,6 +429,8 @@ def measure_point(args, params, batch: int, history: int, attn: str, pred_attn: 
         "history": history,
         "attn": attn,
         "predictor_attn": pred_attn,
+        "scan": bool(args.scan),
+        "param_arrays": len(jax.tree_util.tree_leaves(params)),
         "dtype": args.dtype,
         "image_size": cfg.image_size,
         "views": cfg.views,
@@ -558,6 +568,7 @@ def main(argv=None) -> int:
     p.add_argument("--cache-dir", default="/tmp/gam_jax_compile_cache", help="'' = off")
     p.add_argument("--profile-dir", default=None, help="write a jax.profiler trace here")
     p.add_argument("--tag", default="", help="label stored in every record (e.g. repeat)")
+    p.add_argument("--scan", action="store_true", help="the backbone scanned (fewer arrays)")
     p.add_argument("--cond-baseline", action="store_true",
                    help="batch 1: also time the step with the phase chosen on the device")  # fmt: skip
     p.add_argument("--flops-from", default=None, help="reuse the FLOP counts of this JSON")
