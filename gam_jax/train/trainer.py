@@ -43,6 +43,7 @@ from gam_jax.train import sharding as shard_lib
 from gam_jax.train import state as state_lib
 from gam_jax.train.config import TrainConfig
 from gam_jax.train.logging import Reporter, depth_panel
+from gam_jax.train.precompile import Precompiled, predicted_batch
 from gam_jax.train.step import jit_step, make_step
 from gam_jax.utils import console
 from gam_jax.utils.config import from_dict, to_dict
@@ -186,6 +187,13 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
     exact_data = cfg.source == "rlds" and cfg.data.resume == "exact"
     ckpts = ckpt_lib.Checkpoints(workdir, cfg.checkpoint, with_data=exact_data)
 
+    language = None
+    if cfg.model.predictor.use_language:
+        language = language_lib.build(cfg.t5, cfg.model, workdir, seed=cfg.seed)
+    # The step compiles in a thread while the state is made or restored and the loader
+    # starts (minutes each on a GPU); the first step checks the batch against the guess.
+    precompiled = Precompiled(step_fn, target, predicted_batch(cfg, language, batch_sh))
+
     # ---- state: resume or fresh
     resumed = None
     if cfg.checkpoint.resume:
@@ -224,10 +232,6 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
         )
         state = create(params, jax.random.key_data(jax.random.fold_in(rng, 1)))
         del params
-
-    language = None
-    if cfg.model.predictor.use_language:
-        language = language_lib.build(cfg.t5, cfg.model, workdir, seed=cfg.seed)
 
     evaluator = None  # periodic MJX evaluation (gam_jax.train.evaluation); env built lazily
     if cfg.eval.every:
@@ -335,6 +339,7 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
             return None
 
     compiled = False
+    run_step = step_fn  # or the executable compiled beside the data's start-up
     try:
         # Policy directories lost to a kill between a checkpoint's commit and the policy's
         # rename: written again, the resumed step's from the restored state, older kept
@@ -370,15 +375,25 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
                 np.add.at(seen, np.clip(host["dataset_id"], 0, len(seen) - 1), 1)
             batch = data_lib.step_inputs(host, cfg, language, batch_sh)
             if not compiled:  # the first call compiles (minutes for a large model)
-                reporter.message("compiling the train step...")
                 t_compile = time.time()
-                state, metrics = step_fn(state, batch)
+                early = precompiled.executable(batch)  # waits for the thread
+                if early is not None:
+                    run_step = early
+                    reporter.message(
+                        f"the train step compiled beside the data's start-up in "
+                        f"{precompiled.seconds:.0f} s (waited {time.time() - t_compile:.0f} s "
+                        "for it)"
+                    )
+                else:
+                    reporter.message("compiling the train step...")
+                t_compile = time.time()
+                state, metrics = run_step(state, batch)
                 jax.block_until_ready(metrics)
                 dt = time.time() - t_compile
                 reporter.message(f"compiled (and ran step {step + 1}) in {dt:.0f} s")
                 compiled = True
             else:
-                state, metrics = step_fn(state, batch)
+                state, metrics = run_step(state, batch)
             step += 1
             pending.append((step, metrics))
             if step % cfg.log.every == 0 or step == cfg.steps:

@@ -118,7 +118,9 @@ def test_truncated_newest_checkpoint_is_skipped(tmp_path, t5_dir):
     for noise in ("Traceback", "never retrieved", "Event loop is closed", "bound method"):
         assert noise not in console, console[max(0, console.find(noise) - 1500) :][:4000]
     assert f"resumed from {tmp_path / 'checkpoints' / '2'} (step 2 of 5)" in rerun
-    assert "compiling the train step..." in console and "compiled (and ran step 1) in" in console
+    early = "the train step compiled beside the data's start-up in" in console
+    assert early or "compiling the train step..." in console
+    assert "compiled (and ran step 1) in" in console
     for step in range(1, 5):
         assert f"step {step}/4 loss=" in console
     assert "step 5/5 loss=" in rerun
