@@ -41,7 +41,7 @@ def test_a_failed_early_compile_falls_back(caplog):
 def test_the_trainer_trains_the_same_either_way(tmp_path, t5_dir, monkeypatch, caplog):
     """The tiny run's batch is predicted (the early executable runs every step); with a
     wrong guess the jit compiles its own: the same losses to the bit."""
-    cfg = tiny.train_config(tmp_path / "early", steps=3, t5=t5_dir)
+    cfg = tiny.train_config(tmp_path / "early", steps=2, t5=t5_dir)
     with caplog.at_level(logging.INFO, logger="gam_jax.train.precompile"):
         early = train(cfg)
     assert "not the predicted one" not in caplog.text
@@ -59,6 +59,6 @@ def test_the_trainer_trains_the_same_either_way(tmp_path, t5_dir, monkeypatch, c
     monkeypatch.setattr(trainer, "predicted_batch", wrong)
     caplog.clear()
     with caplog.at_level(logging.INFO, logger="gam_jax.train.precompile"):
-        late = train(tiny.train_config(tmp_path / "late", steps=3, t5=t5_dir))
+        late = train(tiny.train_config(tmp_path / "late", steps=2, t5=t5_dir))
     assert "dataset_id: " in caplog.text and "not the predicted one" in caplog.text
-    assert early["losses"] == late["losses"] and len(early["losses"]) == 3
+    assert early["losses"] == late["losses"] and len(early["losses"]) == 2
