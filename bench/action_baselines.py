@@ -64,6 +64,9 @@ def baselines(batch: dict) -> dict[str, float]:
     }
 
 
+TASK_SLOTS = 16  # one-hot width of the instruction in history_features
+
+
 def history_features(batch: dict, tasks: dict[bytes, int]) -> tuple[np.ndarray, ...]:
     """Per context step: ``(x (N, 7 + C*7 + T), y (N, C*7), mask (N, C*7), first (N,))``
     for the N valid steps of ``batch``; ``tasks`` maps an instruction to its one-hot index
@@ -89,10 +92,6 @@ def history_features(batch: dict, tasks: dict[bytes, int]) -> tuple[np.ndarray, 
     return x[valid], y[valid], mask.reshape(B, H, C * A)[valid], first[valid]
 
 
-TASK_SLOTS = 16
-
-
-# Column groups of history_features' x, for fitting on part of the history.
 def input_columns(C: int, A: int = 7, inputs: tuple[str, ...] = ("proprio", "prev", "task")):
     """The columns of :func:`history_features`' x holding ``inputs``."""
     spans = {"proprio": (0, 7), "prev": (7, 7 + C * A), "task": (7 + C * A, 7 + C * A + TASK_SLOTS)}

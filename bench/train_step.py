@@ -63,17 +63,16 @@ def build_config(args, batch: int):
 
 
 def abstract_batch(cfg, sharding):
-    import jax
-
+    """The trainer's own batch guess (:func:`gam_jax.train.precompile.predicted_batch`),
+    with the synthetic sample's instruction embeddings standing in for T5's."""
     from gam_jax.models.gam.synthetic import random_batch
-    from gam_jax.train.step import model_batch
+    from gam_jax.train.precompile import predicted_batch
 
-    host = model_batch(random_batch(cfg.model, 1), cfg.model)
-
-    def spec(x):
-        return jax.ShapeDtypeStruct((cfg.batch_size, *x.shape[1:]), x.dtype, sharding=sharding)
-
-    return {k: spec(v) for k, v in host.items()}
+    sample = random_batch(cfg.model, 1)
+    language = None
+    if "language_emb" in sample:
+        language = lambda texts: (sample["language_emb"], sample["language_mask"])  # noqa: E731
+    return predicted_batch(cfg, language, sharding)
 
 
 def _memory_analysis(compiled, rec: dict) -> None:

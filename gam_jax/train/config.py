@@ -442,8 +442,9 @@ def _demo() -> TrainConfig:
 def _first_hour_gpu() -> TrainConfig:
     """The demo loop sized for one GPU and one 10-minute call, from scratch (no DA3
     weights): everything but DA3's patch embedding and block 0 trains (split layer 0), 84
-    px, the images as the predictor's only observation, 400 demonstrations decoded into the accelerator's memory (the device data backend),
-    batch 64, 4000 steps at lr 1e-3, 10 evaluation episodes per task and suite.
+    px, the images as the predictor's only observation, 400 demonstrations decoded into
+    the accelerator's memory (the device data backend), batch 64, 4000 steps at lr 1e-3,
+    10 evaluation episodes per task and suite.
     docs/training.md ("The first hour") says why."""
     demo = _demo()
     model = gam.get_config("gam-small", image_size=84, history=2, chunk=8)

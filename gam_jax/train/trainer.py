@@ -325,11 +325,13 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
                 policies.prune(workdir, set(ckpts.steps()) | {s})
 
     def after_signal(what: str, fn, *args):
-        """``fn(*args)``, one of the step's side jobs (logging, evaluation); after a signal
-        its error is the stop, not the run's end: a SIGTERM to the whole process group (a
-        scheduler's, ``timeout``'s) also ends the compiler's subprocesses (ptxas), so a jit
-        that compiles just then fails ("ptxas exited with non-zero error code 15") while
-        the state is intact. One process only, as for the loader below."""
+        """``fn(*args)`` (the loader, or a side job of the step: logging, evaluation), or
+        None when it failed after a signal: then its error is the stop, not the run's end.
+        A SIGTERM to the whole process group (a scheduler's, ``timeout``'s) also ends the
+        loader's worker processes (a data library that does not shield them) and the
+        compiler's subprocesses (ptxas: a jit compiling just then fails with "ptxas exited
+        with non-zero error code 15"), while the state is intact. One process only: with
+        several, the others would wait in the save's collectives."""
         try:
             return fn(*args)
         except Exception:
@@ -355,18 +357,10 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
                 policies.write_policy(cfg, old, s, stats, language)
                 del old
         while step < cfg.steps:
-            try:
-                t_next = time.perf_counter()
-                host = next(loader)
-                t_wait += time.perf_counter() - t_next
-            except Exception:
-                # A signal to the whole process group can also end the loader's worker
-                # processes (e.g. a data library that does not shield them). The state
-                # is intact: the signal still means "save and stop". One process only:
-                # with several, the others would wait in the save's collectives.
-                if not signals.received or pcount > 1:
-                    raise
-                log.exception("the loader failed after %s; saving step %d", signals.received, step)
+            t_next = time.perf_counter()
+            host = after_signal("the loader", next, loader)
+            t_wait += time.perf_counter() - t_next
+            if host is None:  # the loader failed after a signal: save and stop
                 if step not in saved:
                     save(step)
                 stopped = signals.received
