@@ -32,9 +32,10 @@
 # TensorFlow and tensorflow_datasets are not needed (and not looked for).
 #
 # Knobs (environment): PRESET (first-hour-gpu), PYTHON (python3), BUDGET_S (seconds from this
-# script's start after which pretrain.py gets SIGTERM: 480; the trainer then saves a policy
-# directory), EVAL_RESERVE_S (seconds kept for evaluating that policy when training was cut
-# short, and then for the training-scenes evaluation: 90; together inside a 600 s call), WORKROOT (/tmp/first_hour), FRESH_DATA (1: new
+# script's start at which training ends, as at its last step: pretrain.py's --time-limit-s;
+# 480), EVAL_RESERVE_S (seconds after BUDGET_S for the final evaluation, 110; then pretrain.py
+# gets SIGTERM, its trainer saves if still training, and what is left evaluates that policy
+# and the training scenes; together inside a 600 s call), WORKROOT (/tmp/first_hour), FRESH_DATA (1: new
 # demonstrations per variant), TRAIN_SCENES (1: also evaluate the policy on its own
 # demonstrations' scenes, `launch/evaluate.py --demo-layouts`, when the reserve has time), FIRST_HOUR_ARGS (more pretrain.py flags), RUN_TAG (a label for
 # a run of other flags on the same demonstrations), XLA_CACHE_MIN_S (5: the
@@ -42,8 +43,8 @@
 # carries the seconds since the script started ("== [ 123 s] ..."), pretrain.py's own lines
 # the seconds since it started ("[   45 s] ..."). CPU rehearsal at tiny scale with TensorFlow
 # hidden from every process (bench/no_tensorflow; 359 s on 2 loaded cores; bench/NOTES.md,
-# "First hour without TensorFlow: rehearsal"); BUDGET_S=220 EVAL_RESERVE_S=300 and --steps 40
-# rehearse the SIGTERM path (the budget stops training, the script evaluates the saved policy):
+# "First hour without TensorFlow: rehearsal"); BUDGET_S=220 EVAL_RESERVE_S=300 and --steps 400
+# rehearse the time limit (training ends at the budget, the trainer evaluates that policy):
 #   PYTHONPATH=$PWD/bench/no_tensorflow GAM_NO_TF_LOG=/tmp/fh/no_tf.log PYTHON=.venv/bin/python \
 #   OUT=/tmp/fh/out WORKROOT=/tmp/fh/w BUDGET_S=1500 FIRST_HOUR_ARGS="--steps 4 --batch-size 8 \
 #   --demos.episodes 1 --demos.num-envs 10 --eval.final-suite lift_can --eval.final-episodes 1 \
@@ -118,16 +119,20 @@ DATA=${WORKROOT:-/tmp/first_hour}/data   # shared by both variants on a warm mac
 for f in "$WORK/eval" "$WORK/eval_demo_layouts" "$WORK/report.json"; do
   [ -e "$f" ] && mv "$f" "$f.before_$START" && say "moved aside: $f (an earlier call's)"
 done
-PRETRAIN_S=$(( BUDGET_S - ($(date +%s) - START) ))
-say "$PRESET ($VARIANT): pretrain.py with $PRETRAIN_S s left of the ${BUDGET_S} s budget"
+EVAL_RESERVE_S=${EVAL_RESERVE_S:-110}
+TRAIN_S=$(( BUDGET_S - ($(date +%s) - START) ))
+say "$PRESET ($VARIANT): pretrain.py trains for $TRAIN_S s at most (to ${BUDGET_S} s), then evaluates"
 # shellcheck disable=SC2086  # the flag lists split on purpose
-# --foreground: the budget's SIGTERM goes to pretrain.py alone. To the whole group (timeout's
-# default) it also ended ptxas mid-compile, and the trainer crashed before saving (2026-12-24;
-# the trainer now also saves when a side job fails after a signal).
-timeout --foreground -s TERM -k 30 "$PRETRAIN_S" $PY launch/pretrain.py --preset "$PRESET" \
-  --workdir "$WORK" --data.data-dir "$DATA" $LOSS_ARGS $LOG_ARGS \
-  ${FIRST_HOUR_ARGS:-} 2>&1 | grep --line-buffered -v "^W[0-9]\{4\}\|^I[0-9]\{4\}" | tee "$OUT/pretrain_$VARIANT.log"
-say "pretrain.py exited ${PIPESTATUS[0]} (124: stopped by the budget)"
+# The trainer's time limit ends training in time for its own final evaluation; SIGTERM after
+# the reserve is the fallback (a step or the evaluation overrunning). --foreground: the
+# SIGTERM goes to pretrain.py alone. To the whole group (timeout's default) it also ended
+# ptxas mid-compile, and the trainer crashed before saving (2026-12-24; the trainer now also
+# saves when a side job fails after a signal).
+timeout --foreground -s TERM -k 30 "$(( TRAIN_S + EVAL_RESERVE_S ))" $PY launch/pretrain.py \
+  --preset "$PRESET" --workdir "$WORK" --data.data-dir "$DATA" --time-limit-s "$TRAIN_S" \
+  $LOSS_ARGS $LOG_ARGS ${FIRST_HOUR_ARGS:-} 2>&1 \
+  | grep --line-buffered -v "^W[0-9]\{4\}\|^I[0-9]\{4\}" | tee "$OUT/pretrain_$VARIANT.log"
+say "pretrain.py exited ${PIPESTATUS[0]} (124: stopped by SIGTERM after the reserve)"
 # The records after every stage (success null where no evaluation ran, "missing" says why):
 # a call cut during a later stage still returns what the earlier ones measured.
 records() {
@@ -151,7 +156,7 @@ print(' '.join(base + ['--seed', '0', '--video-envs', '0', '--demo-layouts', '--
 if [ ! -f "$WORK/eval/report.json" ]; then
   # Training was cut short (SIGTERM: the trainer saved a policy directory) or failed: evaluate
   # the newest policy directory with what time is left, the same settings as the final one.
-  LEFT=$(( BUDGET_S + ${EVAL_RESERVE_S:-90} - ($(date +%s) - START) ))
+  LEFT=$(( BUDGET_S + EVAL_RESERVE_S - ($(date +%s) - START) ))
   if [ -n "$POLICY" ] && [ "$LEFT" -gt 30 ]; then
     say "no final evaluation: evaluating $POLICY ($LEFT s left)"
     # shellcheck disable=SC2086  # the flag list splits on purpose
@@ -166,7 +171,7 @@ fi
 # The same policy on the scenes of its own demonstrations, with what is left of the
 # evaluation reserve: success there and not on the fresh scenes above says the policy
 # memorised its scenes (TRAIN_SCENES=0: skip).
-LEFT=$(( BUDGET_S + ${EVAL_RESERVE_S:-90} - ($(date +%s) - START) ))
+LEFT=$(( BUDGET_S + EVAL_RESERVE_S - ($(date +%s) - START) ))
 if [ "${TRAIN_SCENES:-1}" = 1 ] && [ -n "$POLICY" ] && [ -n "${SCENE_ARGS:-}" ] && [ "$LEFT" -gt 30 ]; then
   say "training scenes: evaluating $POLICY on its demonstrations' scenes ($LEFT s left)"
   # shellcheck disable=SC2086

@@ -82,6 +82,9 @@ def records(run: Path, variant: str, env: dict) -> list[dict]:
         "steps": steps,
         "planned_steps": cfg.get("steps"),
         "stopped": stopped,
+        # TrainConfig.time_limit_s ended training before planned_steps (a planned end).
+        "time_limit_s": cfg.get("time_limit_s"),
+        "time_limited": bool(summary.get("time_limited")),
         "policy_step": policy_step,
         **({"stale_summary_step": summary.get("step")} if stale else {}),
         "evaluated_by": evaluated_by,

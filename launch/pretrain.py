@@ -302,11 +302,12 @@ def main(argv: list[str] | None = None, default_preset: str = "demo") -> int:
         f"{cfg.data.data_dir} ({cfg.data.backend} backend)"
     )
     with cli.user_errors(DataError):  # missing, empty or corrupt data, found at any step
-        summary = train(cfg)
+        summary = train(cfg, started=T0)  # cfg.time_limit_s counts from the start
     timed("training", t0, c0)
     progress(
         f"training ended at step {summary['step']} in {stages['training']:.0f} s"
         + (f" (stopped: {summary['stopped']})" if summary.get("stopped") else "")
+        + (f" (the time limit, {cfg.time_limit_s:.0f} s)" if summary.get("time_limited") else "")
     )
     import jax
 

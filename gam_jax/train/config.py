@@ -296,6 +296,12 @@ class TrainConfig:
     """Global batch (all processes); each process loads batch_size / process_count."""
     steps: int = 100
     """Training steps."""
+    time_limit_s: float | None = None
+    """Wall-clock seconds after which training ends early as it would at its last step
+    (checkpoint, policy directory, then the final evaluation), counted from the process's
+    start (``launch/pretrain.py``: demonstrations, data start-up and compile included; a
+    resumed run counts from its own start). For a job with a time limit: that limit less
+    the final evaluation. The learning-rate schedule still spans ``steps``. None: none."""
     seed: int = 0
     """Seed of the parameter init and of the step RNG."""
     optim: OptimConfig = dataclasses.field(default_factory=OptimConfig)
@@ -325,6 +331,8 @@ class TrainConfig:
             _bad(self, "batch_size", "must be an int >= 1")
         if not isinstance(self.steps, int) or self.steps < 0:
             _bad(self, "steps", "must be an int >= 0")
+        if self.time_limit_s is not None and not self.time_limit_s > 0:
+            _bad(self, "time_limit_s", "must be > 0 seconds (or None: no limit)")
         if self.source not in ("rlds", "synthetic"):
             _bad(self, "source", "must be 'rlds' or 'synthetic'")
         if self.on_nonfinite not in ("stop", "skip"):
@@ -505,7 +513,9 @@ def _first_hour_gpu() -> TrainConfig:
         # Only the last step (or a signal's) is saved: a periodic checkpoint + policy
         # directory cost ~30 s of the call's training time.
         checkpoint=CheckpointConfig(every=4000, keep=1),
-        log=LogConfig(every=50, depth_image_every=1000),
+        # No depth image: its one-sample forward compiled for ~25 s inside the training
+        # time of a 10-minute call (`--log.depth-image-every N` turns it on).
+        log=LogConfig(every=50, depth_image_every=0),
         eval=EvalConfig(
             final=True, final_episodes=10, num_envs=200, final_video_envs=16, final_video_size=128
         ),

@@ -148,7 +148,13 @@ def check_workdir(workdir: Path) -> None:
 
 
 # ----------------------------------------------------------------------------- loop
-def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> dict:
+def train(
+    cfg: TrainConfig,
+    *,
+    stop_after: int | None = None,
+    devices=None,
+    started: float | None = None,
+) -> dict:
     """Runs (or resumes) training; returns a summary dict (also ``workdir/summary.json``).
 
     Args:
@@ -156,7 +162,12 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
       stop_after: stop (with a checkpoint) after this many steps of this call, as a
         preemption would (tests use it).
       devices: the devices of the mesh (default: every device of every process).
+      started: the ``time.time()`` that ``cfg.time_limit_s`` counts from (default: this
+        call's start; ``launch/pretrain.py`` passes its process's start).
     """
+    deadline = None
+    if cfg.time_limit_s is not None:
+        deadline = (time.time() if started is None else started) + cfg.time_limit_s
     console.log_to_console()  # the resume and per-step lines below reach the console
     workdir = Path(cfg.workdir).expanduser().resolve()
     if cfg.source == "rlds":  # a wrong --data.data-dir fails before any directory is made
@@ -274,6 +285,7 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
     # pipeline is the bottleneck, near 0 when the accelerator is (dispatch is asynchronous).
     t_wait = 0.0
     stopped = None
+    time_limited = False
 
     def meta_for(s: int) -> dict:
         return {
@@ -435,11 +447,25 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
                 )
             done = step == cfg.steps
             sig = _agree(signals.received, step, cfg.log.every, pcount)
+            # The time limit ends the run as its last step would (the final evaluation
+            # follows); the processes agree on the step as for a signal.
+            late = (
+                deadline is not None
+                and not sig
+                and _agree(time.time() >= deadline, step, cfg.log.every, pcount)
+            )
             preempt = sig or (stop_after is not None and step - start >= stop_after)
-            if step % cfg.checkpoint.every == 0 or done or preempt:
+            if step % cfg.checkpoint.every == 0 or done or preempt or late:
                 save(step)
             if preempt and not done:
                 stopped = (signals.received or "signal (another process)") if sig else "stop_after"
+                break
+            if late and not done:
+                time_limited = True
+                reporter.message(
+                    f"time limit: {cfg.time_limit_s:.0f} s reached at step {step} of "
+                    f"{cfg.steps}; saved, training ends here"
+                )
                 break
         ckpts.wait()
     finally:
@@ -457,6 +483,8 @@ def train(cfg: TrainConfig, *, stop_after: int | None = None, devices=None) -> d
         "step": step,
         "trained_steps": step - start,
         "stopped": stopped,
+        # Ended by cfg.time_limit_s (a planned end: the final evaluation still runs).
+        "time_limited": time_limited,
         # The whole run's losses (earlier calls' steps from the checkpoint's history).
         "losses": [losses[s] for s in sorted(losses)],
         "loss_steps": sorted(losses),

@@ -331,3 +331,21 @@ def test_restore_onto_a_different_mesh(tmp_path):
     assert out["second_start"] == 2 and out["second_history"] == out["first"]
     assert out["first"] == pytest.approx(out["ref"][:2], rel=1e-6)
     assert out["second"] == pytest.approx(out["ref"][2:], rel=1e-5)
+
+
+def test_time_limit_ends_training_as_its_last_step_would(tmp_path, t5_dir):
+    """A time limit already spent when training starts: the run ends after its first step
+    (log every step) with checkpoint 1 and policy_1, not as a stop (the final evaluation
+    runs after it); the same run without the limit resumes there and trains to the end."""
+    cfg = tiny.train_config(tmp_path, steps=4, t5=t5_dir, time_limit_s=5.0)
+    out = train(cfg, started=time.time() - 60)
+    assert out["step"] == 1 and out["time_limited"] and out["stopped"] is None
+    assert (tmp_path / "checkpoints" / "1").is_dir()
+    assert (tmp_path / "policy_1" / "params.safetensors").is_file()
+    rest = train(cfg.replace(time_limit_s=None))
+    assert rest["start_step"] == 1 and rest["step"] == 4 and not rest["time_limited"]
+
+
+def test_time_limit_must_be_positive(tmp_path):
+    with pytest.raises(ValueError, match=r"TrainConfig\.time_limit_s: must be > 0"):
+        tiny.train_config(tmp_path, time_limit_s=0.0)
