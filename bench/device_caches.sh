@@ -40,9 +40,16 @@ warp_new_since() { find "$WARP_CACHE_PATH" -mindepth 2 -maxdepth 2 -type d -newe
 caches_out() {
   [ "${CACHES:-1}" = 1 ] && [ "$WARP_CACHE_PATH" = /tmp/warp_cache ] || return 0
   _pack() {  # _pack FILE DIRS...: FILE under $OUT if it fits the 16 MB a returned file may be
-    local file=$1 sz; shift
+    local file=$1 sz left; shift
+    # Inside the call: its end (CALL_S, 600 s from the script's START) kills the call, and
+    # a cache cut mid-write came back empty (2026-12-24, C1: 60 s of xz did not finish).
+    left=$(( ${CALL_S:-600} - 10 - ($(date +%s) - ${START:-$(date +%s)}) ))
+    if [ "$left" -lt 5 ]; then say "no time left in the call to return $file"; return 1; fi
     # shellcheck disable=SC2068  # the list splits on purpose
-    (cd /tmp && tar -cf - $@ 2>/dev/null | xz -3 -T4 > "$OUT/$file")
+    if ! (cd /tmp && timeout "$left" bash -c "tar -cf - $* 2>/dev/null | xz -3 -T0" > "$OUT/$file"); then
+      say "$file of $* not finished in the $left s left of the call: not returned"
+      rm -f "$OUT/$file"; return 1
+    fi
     sz=$(stat -c %s "$OUT/$file" 2>/dev/null || echo 0)
     if [ "$sz" -le 16000000 ]; then say "compile caches returned ($*): $file, $sz bytes (carry it back in .whlcache/)"; return 0; fi
     say "$file of $* is $sz bytes, over 16 MB: not returned"; rm -f "$OUT/$file"; return 1

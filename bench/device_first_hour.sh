@@ -18,7 +18,10 @@
 # (.whlcache/caches.tar.xz: the compile caches an earlier call returned in $OUT, or Warp's sm_90
 # kernels built on this CPU by `bash bench/make_carry.sh warp` (~9 min on 2 cores: the first
 # hour's demonstrations then take ~116 s instead of ~325 s); optional. A fresh checkout builds
-# every carried folder with `bash bench/make_carry.sh`.)
+# every carried folder with `bash bench/make_carry.sh`. The four folders and the tracked tree
+# share the call's 64 MiB: with a 14.5 MB cache they did not fit (2026-12-24); then park the
+# cache first, `run(carry=[".whlcache"], command="ls .whlcache")`: a carried ignored folder
+# stays on the warm machine for the calls that follow.)
 # The ablation call on the same warm machine reuses the unpacked sites, Warp's kernel cache
 # and the demonstrations in $WORKROOT/data (FRESH_DATA=1 writes its own).
 #
