@@ -124,7 +124,8 @@ class DataConfig:
         there, one process, needs ``augment.on_device``: :mod:`gam_jax.data.device_loader`).
         Same samples; see docs/data.md for which to use when.
       grain_workers: with the grain backend, worker processes that decode and augment
-        (0: in the loading process's threads).
+        (0: in the loading process's threads); with the device backend, above 1, the
+        processes that decode the episodes once at start-up (else threads).
       grain_group: with grain workers, consecutive samples a worker stacks and sends to
         the loading process in one transfer (the per-transfer cost in the loading
         process is paid once per group; same samples, same order for any value).

@@ -213,6 +213,72 @@ def _check(cfg: DataConfig, process_count: int) -> None:
         )
 
 
+def _episode(
+    by_name: dict, readers: dict, cfg: DataConfig, with_depth: bool, name: str, e: int, start: int
+) -> dict:
+    """One episode decoded: its frames in stores of its own length (local steps), its
+    windows (with global frame ids from ``start``), what the main loop needs of it, or
+    ``{"error": why}`` (a DataError's message: it crosses a process boundary as text)."""
+    src = by_name[name]
+    if name not in readers:
+        readers[name] = LoadWindow(src, cfg, cache=1)
+    traj = readers[name].trajectory(e)
+    where = f"dataset {name!r} episode {traj['episode'].decode(errors='replace')}"
+    T = len(traj["image"])
+    if T != int(src.split.num_steps[e]):
+        return {
+            "error": f"{where}: {T} frames, the split's index says {src.split.num_steps[e]} "
+            f"steps (re-write the dataset's {src.path})"
+        }
+    local = [_Store(T, v, with_depth) for v in range(V)]
+    try:
+        _decode_frames(traj, 0, local, cfg, where)
+    except DataError as err:
+        return {"error": str(err)}
+    return {
+        "stores": [
+            (st_.rgb, st_.rgb_state, st_.depth, st_.depth_state, st_._first) for st_ in local
+        ],
+        "samples": _samples(traj, start, cfg),
+        "episode": traj["episode"],
+        "language": traj["language"],
+        "problem": window_np.problem(traj, cfg.window),
+    }
+
+
+def _put_episode(stores: list[_Store], ep: dict, start: int) -> None:
+    """Copies an episode's frames (:func:`_episode`) into the mixture's stores at its
+    global steps; a frame size unlike the view's earlier ones is the same error as when
+    decoding into them directly."""
+    for store, (rgb, rgb_state, depth, depth_state, first) in zip(
+        stores, ep["stores"], strict=True
+    ):
+        end = start + len(rgb_state)
+        if rgb is not None:
+            store._slot("rgb", rgb.shape[1:], np.uint8, first["rgb"])[start:end] = rgb
+        if depth is not None:
+            store._slot("depth", depth.shape[1:], np.uint16, first["depth"])[start:end] = depth
+        store.rgb_state[start:end] = rgb_state
+        store.depth_state[start:end] = depth_state
+
+
+_WORKER: dict = {}  # a decoding process's sources and readers (_worker_init)
+
+
+def _worker_init(cfg: DataConfig, stats_override, with_depth: bool) -> None:
+    _WORKER.update(
+        by_name={s.name: s for s in open_sources(cfg, stats_override)},
+        readers={},
+        cfg=cfg,
+        with_depth=with_depth,
+    )
+
+
+def _worker_episode(spec: tuple) -> dict:
+    w = _WORKER
+    return _episode(w["by_name"], w["readers"], w["cfg"], w["with_depth"], *spec)
+
+
 def build(
     cfg: DataConfig,
     *,
@@ -239,24 +305,12 @@ def build(
             jobs.append((src, e, t0))
             t0 += int(src.split.num_steps[e])
     stores = [_Store(t0, v, with_depth) for v in range(V)]
-    local = threading.local()
-
-    def one(job):
-        src, e, start = job
-        readers = local.__dict__.setdefault("readers", {})
-        if src.name not in readers:
-            readers[src.name] = LoadWindow(src, cfg, cache=1)
-        traj = readers[src.name].trajectory(e)
-        where = f"dataset {src.name!r} episode {traj['episode'].decode(errors='replace')}"
-        if len(traj["image"]) != int(src.split.num_steps[e]):
-            raise DataError(
-                f"{where}: {len(traj['image'])} frames, the split's index says "
-                f"{src.split.num_steps[e]} steps (re-write the dataset's {src.path})"
-            )
-        _decode_frames(traj, start, stores, cfg, where)
-        return traj, _samples(traj, start, cfg)
-
+    by_name = {s.name: s for s in sources}
     t_start = time.time()
+    # Worker processes when asked (grain_workers): the per-frame Python of the decoding
+    # holds the GIL, so 16 threads decoded the first hour's 799 episodes no faster than one
+    # (89-130 s on a 16-core GPU host; 1.3 ms a step on one thread here). Else threads.
+    procs = min(cfg.grain_workers, os.cpu_count() or 1, len(jobs))
     threads = threads or min(32, os.cpu_count() or 1)
     bar = None
     if progress:
@@ -268,25 +322,51 @@ def build(
     episodes: list[str] = []
     skipped: collections.Counter = collections.Counter()
     counts = np.zeros(len(sources), np.int64)
-    with concurrent.futures.ThreadPoolExecutor(threads) as pool:
-        for (src, e, _), (traj, samples) in zip(jobs, pool.map(one, jobs), strict=True):
+    specs = [(src.name, e, start) for src, e, start in jobs]
+    if procs > 1:
+        import multiprocessing
+
+        # spawn: the parent runs JAX's threads, which a fork would copy mid-state.
+        pool = concurrent.futures.ProcessPoolExecutor(
+            procs,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_worker_init,
+            initargs=(cfg, stats_override, with_depth),
+        )
+        results = pool.map(_worker_episode, specs, chunksize=4)
+    else:
+        local = threading.local()
+
+        def one(spec):
+            readers = local.__dict__.setdefault("readers", {})
+            return _episode(by_name, readers, cfg, with_depth, *spec)
+
+        pool = concurrent.futures.ThreadPoolExecutor(threads)
+        results = pool.map(one, specs)
+    try:
+        for (src, e, start), ep in zip(jobs, results, strict=True):
             if bar is not None:
                 bar.update()
-            name = traj["episode"].decode(errors="replace")
-            why = window_np.problem(traj, cfg.window)
+            if "error" in ep:
+                raise DataError(ep["error"])
+            _put_episode(stores, ep, start)
+            name = ep["episode"].decode(errors="replace")
+            why = ep["problem"]
             if why:
                 if cfg.on_bad == "error":
                     raise DataError(why.decode(), dataset=src.name, episode=name)
                 skipped[src.name] += 1
                 log.warning("skipped episode %s of %s: %s", name, src.name, why.decode())
                 continue
-            lang = instructions.setdefault(bytes(traj["language"]), len(instructions))
+            lang = instructions.setdefault(bytes(ep["language"]), len(instructions))
             ep_id = len(episodes)
             episodes.append(name)
-            for s in samples:
+            for s in ep["samples"]:
                 s.update(dataset_id=src.dataset_id, language_id=lang, episode_id=ep_id, record=e)
                 rows.append(s)
-            counts[src.dataset_id] += len(samples)
+            counts[src.dataset_id] += len(ep["samples"])
+    finally:  # an error stops the decoding of the episodes still queued
+        pool.shutdown(wait=True, cancel_futures=True)
     if bar is not None:
         bar.close()
     if not rows:
@@ -319,14 +399,14 @@ def build(
     if progress:
         log.info(
             "device backend: %d samples of %d episodes, %d frames per view, %.2f GB on %s, "
-            "decoded in %.0f s (%d threads)",
+            "decoded in %.0f s (%s)",
             len(table["frame"]),
             len(episodes),
             t0,
             pipe.device_bytes() / 1e9,
             jax.devices()[0].device_kind,
             time.time() - t_start,
-            threads,
+            f"{procs} processes" if procs > 1 else f"{threads} threads",
         )
     return pipe
 

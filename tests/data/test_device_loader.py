@@ -188,3 +188,41 @@ def test_holdout_keeps_whole_episodes_out_of_training(ar_root):
         dataclasses.replace(cfg, backend="grain")
     with pytest.raises(ValueError, match=r"\[0, 0.5\)"):
         dataclasses.replace(cfg, holdout=0.5)
+
+
+def test_worker_processes_decode_what_threads_decode(ar_root):
+    """``grain_workers`` > 1 decodes the episodes in spawned processes (the GIL held 16
+    threads to one's speed): the same frames, states, tables and episodes as threads."""
+    datasets, aug, win = CASES["sim-mix-resize"]
+    cfg = _cfg(ar_root, datasets, aug, win)
+    by_threads = device_loader.build(cfg, progress=False, threads=2)
+    by_procs = device_loader.build(
+        dataclasses.replace(cfg, grain_workers=2), progress=False, threads=2
+    )
+    assert by_procs.episodes == by_threads.episodes and len(by_threads.episodes) > 2
+    assert by_procs.table.keys() == by_threads.table.keys()
+    for k in by_threads.table:
+        np.testing.assert_array_equal(by_procs.table[k], by_threads.table[k], err_msg=k)
+    for a, b in zip(by_procs.frames, by_threads.frames, strict=True):
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert np.asarray(by_threads.frames[0][0]).any()
+
+
+def test_a_frame_of_another_size_is_one_error_from_a_worker():
+    """An episode decoded apart (a worker's) whose frames differ in size from the view's
+    earlier ones: the DataError names both places, as when decoding into the stores."""
+
+    def episode(shape, where):
+        rgb = np.zeros((2, *shape), np.uint8)
+        view = (rgb, np.ones(2, np.int8), None, np.zeros(2, np.int8), {"rgb": where})
+        return {"stores": [view] * device_loader.V}
+
+    stores = [device_loader._Store(4, v, False) for v in range(device_loader.V)]
+    device_loader._put_episode(stores, episode((8, 8, 3), "episode 'e0' step 0"), 0)
+    assert stores[1].rgb.shape == (4, 8, 8, 3) and list(stores[1].rgb_state) == [1, 1, 0, 0]
+    with pytest.raises(
+        device_loader.DataError,
+        match=r"ep 1: view 0 rgb frame of shape \(9, 8, 3\), but episode 'e0' step 0 gave \(8",
+    ):
+        device_loader._put_episode(stores, episode((9, 8, 3), "ep 1"), 2)
