@@ -138,15 +138,38 @@ def check_demo_convention(root: Path) -> None:
             )
 
 
+def demos_to_write(cfg) -> bool:
+    """Whether :func:`ensure_demo_data` will write demonstrations (a gam_sim-only mixture
+    whose dataset is missing)."""
+    names = [s.name for s in cfg.data.mixture.specs()]
+    return names == ["gam_sim"] and demo_data_missing(cfg, Path(cfg.data.data_dir).expanduser())
+
+
+def compile_beside_demos(cfg):
+    """The train step's :func:`gam_jax.train.trainer.plan_step`, started before the
+    demonstrations are written so that it compiles while they are (the trainer's process
+    only waits for make_demos then: ~130 s of compile on a fresh H100 beside ~176 s of
+    demonstrations); None when no demonstrations are to be written, or where JAX would
+    take most of the GPU's memory before the simulator's process starts (it preallocates
+    75 % unless XLA_PYTHON_CLIENT_PREALLOCATE=false, as bench/device_first_hour.sh sets)."""
+    if cfg.source != "rlds" or not demos_to_write(cfg):
+        return None
+    if os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE", "").lower() != "false":
+        return None
+    from gam_jax.train.trainer import plan_step
+
+    plan = plan_step(cfg)
+    progress("the train step compiles while the demonstrations are written")
+    return plan
+
+
 def ensure_demo_data(cfg) -> bool:
     """Writes the simulator's expert demonstrations if the demo dataset is missing;
     whether it wrote them."""
-    names = [s.name for s in cfg.data.mixture.specs()]
     root = Path(cfg.data.data_dir).expanduser()
-    if names != ["gam_sim"]:
-        return False
-    if not demo_data_missing(cfg, root):
-        check_demo_convention(root)
+    if not demos_to_write(cfg):
+        if [s.name for s in cfg.data.mixture.specs()] == ["gam_sim"]:
+            check_demo_convention(root)
         return False
     cmd = demo_command(cfg, root)
     kind = "episode records" if cfg.data.reads_episode_records else "RLDS"
@@ -291,6 +314,7 @@ def main(argv: list[str] | None = None, default_preset: str = "demo") -> int:
         from gam_jax.train.trainer import check_workdir
 
         check_workdir(Path(cfg.workdir))  # now, not after the demonstrations are written
+        plan = compile_beside_demos(cfg)
         if cfg.source == "rlds" and ensure_demo_data(cfg):
             timed("demonstrations", t0, c0)
     from gam_jax.data.errors import DataError
@@ -302,7 +326,7 @@ def main(argv: list[str] | None = None, default_preset: str = "demo") -> int:
         f"{cfg.data.data_dir} ({cfg.data.backend} backend)"
     )
     with cli.user_errors(DataError):  # missing, empty or corrupt data, found at any step
-        summary = train(cfg, started=T0)  # cfg.time_limit_s counts from the start
+        summary = train(cfg, started=T0, plan=plan)  # time_limit_s counts from T0
     timed("training", t0, c0)
     progress(
         f"training ended at step {summary['step']} in {stages['training']:.0f} s"

@@ -148,37 +148,27 @@ def check_workdir(workdir: Path) -> None:
 
 
 # ----------------------------------------------------------------------------- loop
-def train(
-    cfg: TrainConfig,
-    *,
-    stop_after: int | None = None,
-    devices=None,
-    started: float | None = None,
-) -> dict:
-    """Runs (or resumes) training; returns a summary dict (also ``workdir/summary.json``).
+@dataclasses.dataclass
+class StepPlan:
+    """What the trainer makes of a config before any data or state: the mesh, the
+    optimizer, the abstract state and its shardings, the jitted step, the instruction
+    encoder and the step's compile, running in a thread from :func:`plan_step` on."""
 
-    Args:
-      cfg: the run config.
-      stop_after: stop (with a checkpoint) after this many steps of this call, as a
-        preemption would (tests use it).
-      devices: the devices of the mesh (default: every device of every process).
-      started: the ``time.time()`` that ``cfg.time_limit_s`` counts from (default: this
-        call's start; ``launch/pretrain.py`` passes its process's start).
-    """
-    deadline = None
-    if cfg.time_limit_s is not None:
-        deadline = (time.time() if started is None else started) + cfg.time_limit_s
-    console.log_to_console()  # the resume and per-step lines below reach the console
-    workdir = Path(cfg.workdir).expanduser().resolve()
-    if cfg.source == "rlds":  # a wrong --data.data-dir fails before any directory is made
-        data_lib.check_datasets(cfg)
-    check_workdir(workdir)
-    workdir.mkdir(parents=True, exist_ok=True)
-    pidx, pcount = jax.process_index(), jax.process_count()
-    is_main = pidx == 0
-    if is_main:  # no policy is being written yet: what a killed run left half-written goes
-        for d in policies.remove_temporaries(workdir):
-            log.info("removed %s (a policy directory a stopped run left unfinished)", d)
+    cfg: TrainConfig
+    mesh: jax.sharding.Mesh
+    optimizer: object
+    target: object
+    state_shardings: object
+    batch_sh: object
+    step_fn: object
+    language: object
+    precompiled: Precompiled
+
+
+def plan_step(cfg: TrainConfig, devices=None) -> StepPlan:
+    """Starts compiling ``cfg``'s train step (the batch predicted from the config) and
+    returns at once with what :func:`train` needs of it. ``launch/pretrain.py`` calls it
+    before writing demonstrations, so that the compile runs while they are written."""
     mesh = shard_lib.make_mesh(cfg.mesh, devices)
     shard_lib.check_batch_divisible(cfg.batch_size, mesh)
     shapes = GAM(cfg.model).param_shapes()
@@ -195,15 +185,60 @@ def train(
         batch_sh,
         shard_lib.replicated(mesh),
     )
-    exact_data = cfg.source == "rlds" and cfg.data.resume == "exact"
-    ckpts = ckpt_lib.Checkpoints(workdir, cfg.checkpoint, with_data=exact_data)
-
     language = None
-    if cfg.model.predictor.use_language:
+    if cfg.model.predictor.use_language:  # a random T5 is written into the work directory
+        workdir = Path(cfg.workdir).expanduser().resolve()
+        workdir.mkdir(parents=True, exist_ok=True)
         language = language_lib.build(cfg.t5, cfg.model, workdir, seed=cfg.seed)
     # The step compiles in a thread while the state is made or restored and the loader
     # starts (minutes each on a GPU); the first step checks the batch against the guess.
     precompiled = Precompiled(step_fn, target, predicted_batch(cfg, language, batch_sh))
+    return StepPlan(
+        cfg, mesh, optimizer, target, state_shardings, batch_sh, step_fn, language, precompiled
+    )
+
+
+def train(
+    cfg: TrainConfig,
+    *,
+    stop_after: int | None = None,
+    devices=None,
+    started: float | None = None,
+    plan: StepPlan | None = None,
+) -> dict:
+    """Runs (or resumes) training; returns a summary dict (also ``workdir/summary.json``).
+
+    Args:
+      cfg: the run config.
+      stop_after: stop (with a checkpoint) after this many steps of this call, as a
+        preemption would (tests use it).
+      devices: the devices of the mesh (default: every device of every process).
+      started: the ``time.time()`` that ``cfg.time_limit_s`` counts from (default: this
+        call's start; ``launch/pretrain.py`` passes its process's start).
+      plan: :func:`plan_step` of this very config (its compile may be under way or done);
+        made here when None or of another config.
+    """
+    deadline = None
+    if cfg.time_limit_s is not None:
+        deadline = (time.time() if started is None else started) + cfg.time_limit_s
+    console.log_to_console()  # the resume and per-step lines below reach the console
+    workdir = Path(cfg.workdir).expanduser().resolve()
+    if cfg.source == "rlds":  # a wrong --data.data-dir fails before any directory is made
+        data_lib.check_datasets(cfg)
+    check_workdir(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    pidx, pcount = jax.process_index(), jax.process_count()
+    is_main = pidx == 0
+    if is_main:  # no policy is being written yet: what a killed run left half-written goes
+        for d in policies.remove_temporaries(workdir):
+            log.info("removed %s (a policy directory a stopped run left unfinished)", d)
+    if plan is None or plan.cfg != cfg:
+        plan = plan_step(cfg, devices)
+    optimizer, target = plan.optimizer, plan.target
+    state_shardings, batch_sh, step_fn = plan.state_shardings, plan.batch_sh, plan.step_fn
+    language, precompiled = plan.language, plan.precompiled
+    exact_data = cfg.source == "rlds" and cfg.data.resume == "exact"
+    ckpts = ckpt_lib.Checkpoints(workdir, cfg.checkpoint, with_data=exact_data)
 
     # ---- state: resume or fresh
     resumed = None

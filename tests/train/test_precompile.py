@@ -62,3 +62,22 @@ def test_the_trainer_trains_the_same_either_way(tmp_path, t5_dir, monkeypatch, c
         late = train(tiny.train_config(tmp_path / "late", steps=2, t5=t5_dir))
     assert "dataset_id: " in caplog.text and "not the predicted one" in caplog.text
     assert early["losses"] == late["losses"] and len(early["losses"]) == 2
+
+
+def test_a_plan_made_before_is_the_one_train_uses(tmp_path, t5_dir, monkeypatch):
+    """``plan_step`` before the data exists (launch/pretrain.py: before the demonstrations):
+    train() takes its compile instead of planning again, and plans anew for another config;
+    the losses are a plain run's."""
+    from gam_jax.train import trainer
+
+    cfg = tiny.train_config(tmp_path / "planned", steps=2, t5=t5_dir)
+    plan = trainer.plan_step(cfg)
+    calls = []
+    real = trainer.plan_step
+    monkeypatch.setattr(trainer, "plan_step", lambda *a, **k: calls.append(a) or real(*a, **k))
+    planned = train(cfg, plan=plan)
+    assert calls == [] and plan.precompiled.seconds is not None
+    other = tiny.train_config(tmp_path / "other", steps=2, t5=t5_dir)
+    plain = train(other, plan=plan)  # another workdir: another config, its own plan
+    assert len(calls) == 1 and calls[0][0] == other
+    assert planned["losses"] == plain["losses"] and len(planned["losses"]) == 2
