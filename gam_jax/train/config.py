@@ -450,9 +450,9 @@ def _demo() -> TrainConfig:
 def _first_hour_gpu() -> TrainConfig:
     """The demo loop sized for one GPU and one 10-minute call, from scratch (no DA3
     weights): everything but DA3's patch embedding and block 0 trains (split layer 0), 84
-    px, the images as the predictor's only observation, 400 demonstrations decoded into
-    the accelerator's memory (the device data backend), batch 64, 4000 steps at lr 1e-3,
-    10 evaluation episodes per task and suite.
+    px in bf16, the images as the predictor's only observation, 800 demonstrations decoded
+    into the accelerator's memory (the device data backend), batch 256, 3500 steps at lr
+    1e-3, 10 evaluation episodes per task and suite.
     docs/training.md ("The first hour") says why."""
     demo = _demo()
     model = gam.get_config("gam-small", image_size=84, history=2, chunk=8)
@@ -462,9 +462,12 @@ def _first_hour_gpu() -> TrainConfig:
     # held-out episodes), the policy fit its demonstrations without locating the objects
     # and went to the same place in every layout: 10 % success on an H200, 18 % with both
     # off (bench/NOTES.md, "The history predicts the chunk").
+    # bf16 compute (fp32 masters, fp32 depth head): batch 256 took 68 ms a step on an H100,
+    # 3,750 samples/s against ~2,200 at batch 64 in fp32 (bench/NOTES.md, 2026-12-24, sixth).
+    bb = dataclasses.replace(bb, dtype="bfloat16")
     model = model.replace(
         backbone=bb,
-        predictor=demo.model.predictor,
+        predictor=dataclasses.replace(demo.model.predictor, dtype="bfloat16"),
         proprio_input=False,
         prev_action_input=False,
     )
@@ -493,10 +496,12 @@ def _first_hour_gpu() -> TrainConfig:
         workdir="runs/first-hour-gpu",
         model=model,
         data=with_model_geometry(data, model),
-        batch_size=64,
-        # What one call should have time for after the demonstrations once the input is
-        # off the host (the grain backend's 1600 steps took 375 s at ~420 samples/s).
-        steps=4000,
+        # Batch 256: 4000 steps of 64 (5 epochs of the ~50k windows) underfit; 4000 of 256
+        # halved the held-out action loss (0.206 -> 0.098) and gave 24 % success against
+        # 18 % (bench/NOTES.md, 2026-12-24, sixth). 3500 steps: what one call should hold
+        # after ~215 s of demonstrations and decoding (the compile runs beside them).
+        batch_size=256,
+        steps=3500,
         # One learning rate for everything: all of it starts from random weights. 1e-3: on
         # the CPU's shrunk recipe it led 3e-4 at every step of 300 (action loss 0.328 vs
         # 0.370 at step 250), and 1600 steps at 1e-3 gave the first success on the GPU.
@@ -512,14 +517,16 @@ def _first_hour_gpu() -> TrainConfig:
         ),
         # Only the last step (or a signal's) is saved: a periodic checkpoint + policy
         # directory cost ~30 s of the call's training time.
-        checkpoint=CheckpointConfig(every=4000, keep=1),
+        checkpoint=CheckpointConfig(every=3500, keep=1),
         # No depth image: its one-sample forward compiled for ~25 s inside the training
         # time of a 10-minute call (`--log.depth-image-every N` turns it on).
         log=LogConfig(every=50, depth_image_every=0),
         eval=EvalConfig(
             final=True, final_episodes=10, num_envs=200, final_video_envs=16, final_video_size=128
         ),
-        demos=DemoConfig(episodes=40, num_envs=200, image_size=96),
+        # 80 attempts a task (~800 episodes, ~50k windows): with the history inputs off the
+        # held-out loss equals the training loss, so more scenes, not fewer, is the way.
+        demos=DemoConfig(episodes=80, num_envs=200, image_size=96),
     )
 
 
