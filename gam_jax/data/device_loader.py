@@ -308,8 +308,8 @@ def build(
     by_name = {s.name: s for s in sources}
     t_start = time.time()
     # Worker processes when asked (grain_workers): the per-frame Python of the decoding
-    # holds the GIL, so 16 threads decoded the first hour's 799 episodes no faster than one
-    # (89-130 s on a 16-core GPU host; 1.3 ms a step on one thread here). Else threads.
+    # holds the GIL. 16 threads took 89-130 s for the first hour's 799 episodes on a 16-core
+    # GPU host, where one thread of this project's CPU needs ~19 s (0.38 ms a step).
     procs = min(cfg.grain_workers, os.cpu_count() or 1, len(jobs))
     threads = threads or min(32, os.cpu_count() or 1)
     bar = None
