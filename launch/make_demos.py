@@ -60,12 +60,27 @@ class Args:
     rlds: bool = True
     """Write the TFRecord RLDS dataset under ``out`` (needs TensorFlow); ``--no-rlds`` with
     ``--arrayrecord`` writes only the episode records."""
+    encode_workers: int = -1
+    """With ``--no-rlds``: processes that encode the episode records' frames (PNG / JPEG,
+    ~0.2 s an episode at 96 px), the writer thread only writing them. One thread encoding
+    held the simulation back on a GPU (800 episodes: ~160 of 176 s). -1: one per CPU core
+    beyond two, at most 8 (none on a 2-core machine); 0: the writer thread encodes."""
+
+
+def encoder_count(args: Args) -> int:
+    """The processes that encode the records (``Args.encode_workers``; 0 with RLDS, whose
+    writer encodes its own frames)."""
+    if args.rlds or not args.arrayrecord:
+        return 0
+    if args.encode_workers >= 0:
+        return args.encode_workers
+    return max(0, min(8, (os.cpu_count() or 1) - 2))
 
 
 def main(args: Args) -> int:
     from tqdm.auto import tqdm
 
-    from gam_jax.data.sim_records import SimRecordWriter
+    from gam_jax.data.sim_records import SimRecordWriter, encode_episode
     from gam_jax.sim import demos, tasks
     from gam_jax.sim.env import BatchedEnv, EnvConfig, SceneConfig
     from gam_jax.sim.evaluator import environment_info, write_json
@@ -80,6 +95,8 @@ def main(args: Args) -> int:
     with user_errors():  # bad names, an existing dataset: one line, exit 2
         if not (args.rlds or args.arrayrecord):
             raise UserError("--no-rlds writes nothing: give --arrayrecord DIR as well")
+        if args.encode_workers < -1:
+            raise UserError(f"--encode-workers must be >= -1, got {args.encode_workers}")
         names = tasks.resolve_suite(args.suite)
         cfg = EnvConfig(scene=SceneConfig(robot=args.robot), image_size=args.image_size, depth=True)
         writers = []
@@ -116,10 +133,34 @@ def main(args: Args) -> int:
         # PNG / JPEG encoding, ~0.2 s an episode at 96 px, would otherwise stall the GPU
         # between chunks); at most WRITE_AHEAD wait, and a writer's error surfaces here.
         # Exiting the stack waits for the queue before the writers close.
+        # With --no-rlds the frames are encoded in processes (encode_workers) and the thread
+        # adds the records in order; the processes are entered first, so closed last.
+        workers = encoder_count(args)
+        encoders = None
+        if workers:
+            import multiprocessing
+
+            encoders = stack.enter_context(
+                concurrent.futures.ProcessPoolExecutor(
+                    workers, mp_context=multiprocessing.get_context("spawn")
+                )
+            )
         pool = stack.enter_context(concurrent.futures.ThreadPoolExecutor(1, "demo-writer"))
         queued: collections.deque = collections.deque()
 
-        def write(ep) -> None:
+        def encode(ep):
+            """The episode's record encoding under way in a process, or None."""
+            if encoders is None:
+                return None
+            kw = dict(language=ep.language, task=ep.task, source=ep.source)
+            return encoders.submit(
+                encode_episode, *writers[0].encode_args(ep.episode_id, ep.steps), **kw
+            )
+
+        def write(ep, encoded=None) -> None:
+            if encoded is not None:  # the one writer (--no-rlds), its record encoded
+                writers[0].add_trajectory(ep.episode_id, encoded.result())
+                return
             for w in writers:  # each skips the ids it already has
                 w.add_episode(
                     ep.episode_id, ep.steps, language=ep.language, task=ep.task, source=ep.source
@@ -152,7 +193,7 @@ def main(args: Args) -> int:
             attempts[task] += 1
             wins[task] += bool(ok)
             if ep is not None:
-                queued.append(pool.submit(write, ep))
+                queued.append(pool.submit(write, ep, encode(ep)))
             while queued and (len(queued) > WRITE_AHEAD or queued[0].done()):
                 queued.popleft().result()
             rate = sum(wins.values()) / max(1, i + 1)

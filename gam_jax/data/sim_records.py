@@ -80,6 +80,14 @@ def sim_trajectory(
     }
 
 
+def encode_episode(
+    episode_id: str, steps: Mapping[str, Any], image_size: int, where: str, **kw
+) -> dict[str, Any]:
+    """:func:`sim_trajectory` with :meth:`SimRecordWriter.encode_args`' positional
+    arguments (a module-level function: a process pool can run it)."""
+    return sim_trajectory(episode_id, steps, image_size=image_size, where=where, **kw)
+
+
 class SimRecordWriter:
     """Writes sim-layout episodes to ``<root>/<name>/<version>/`` episode records.
 
@@ -127,16 +135,32 @@ class SimRecordWriter:
 
     def add_episode(self, episode_id: str, steps: Mapping[str, Any], **kw) -> None:
         """As ``RLDSWriter.add_episode`` (``language``, ``task``, ``source``, ``has_depth``)."""
-        if episode_id in self._done:
-            self.skipped += 1
+        if self._skip(episode_id):
             return
-        if self.has_episode(episode_id):
-            raise ValueError(f"{self.dir}: episode id {episode_id!r} given twice")
-        where = f"{self.name} episode {episode_id!r}"
-        traj = sim_trajectory(episode_id, steps, image_size=self.image_size, where=where, **kw)
+        self.add_trajectory(episode_id, encode_episode(*self.encode_args(episode_id, steps), **kw))
+
+    def encode_args(self, episode_id: str, steps: Mapping[str, Any]) -> tuple:
+        """The positional arguments of :func:`encode_episode` for this writer: the encoding
+        (PNG / JPEG, ~0.2 s an episode at 96 px) can then run in another process."""
+        return episode_id, steps, self.image_size, f"{self.name} episode {episode_id!r}"
+
+    def add_trajectory(self, episode_id: str, traj: dict) -> None:
+        """Adds an episode :func:`encode_episode` (or :func:`sim_trajectory`) encoded."""
+        if self._skip(episode_id):
+            return
         self._pending.append((episode_id, traj))
         if len(self._pending) >= self.per_shard:
             self.flush()
+
+    def _skip(self, episode_id: str) -> bool:
+        """True for an episode already committed (a resumed run); an id given twice in this
+        run is an error."""
+        if episode_id in self._done:
+            self.skipped += 1
+            return True
+        if any(e == episode_id for e, _ in self._pending):
+            raise ValueError(f"{self.dir}: episode id {episode_id!r} given twice")
+        return False
 
     def flush(self) -> None:
         """Commits the pending episodes as the next shard."""

@@ -92,3 +92,39 @@ def test_direct_writer_resumes(tmp_path):
         SimRecordWriter(tmp_path, "gam_sim_bad", image_size=S).add_episode(
             "episode_000", {**_steps(4, 0), "proprio": np.zeros((3, 7))}, language="x"
         )
+
+
+def test_records_encoded_in_processes_are_the_writers_own(tmp_path):
+    """make_demos' encode_workers: the frames encoded in spawned processes
+    (``encode_episode`` of ``encode_args``), then added in order, give the same shards as
+    the writer encoding them itself; an id given twice is still refused."""
+    import concurrent.futures
+    import multiprocessing
+
+    from gam_jax.data.sim_records import encode_episode
+
+    kw = dict(task="pick", source="test")
+    with SimRecordWriter(tmp_path / "own", "gam_sim_p", image_size=S, episodes_per_shard=2) as w:
+        for eid, T, depth in EPISODES:
+            w.add_episode(eid, _steps(T, T, depth), language=f"do {eid}", **kw)
+    ctx = multiprocessing.get_context("spawn")
+    w = SimRecordWriter(tmp_path / "procs", "gam_sim_p", image_size=S, episodes_per_shard=2)
+    with w, concurrent.futures.ProcessPoolExecutor(2, mp_context=ctx) as pool:
+        futures = [
+            (eid, pool.submit(encode_episode, *w.encode_args(eid, _steps(T, T, depth)),
+                              language=f"do {eid}", **kw))
+            for eid, T, depth in EPISODES
+        ]  # fmt: skip
+        for eid, f in futures:
+            w.add_trajectory(eid, f.result())
+        with pytest.raises(ValueError, match="given twice"):
+            w.add_trajectory("episode_002", futures[2][1].result())
+    a, b = _read(tmp_path / "own/gam_sim_p/1.0.0"), _read(tmp_path / "procs/gam_sim_p/1.0.0")
+    assert len(a) == len(b) == 3
+    for x, y in zip(a, b, strict=True):
+        assert x.keys() == y.keys()
+        for k in x:
+            if isinstance(x[k], np.ndarray):
+                np.testing.assert_array_equal(y[k], x[k], err_msg=k)
+            else:
+                assert y[k] == x[k], k
