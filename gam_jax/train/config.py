@@ -451,7 +451,7 @@ def _first_hour_gpu() -> TrainConfig:
     """The demo loop sized for one GPU and one 10-minute call, from scratch (no DA3
     weights): everything but DA3's patch embedding and block 0 trains (split layer 0), 84
     px in bf16, the images as the predictor's only observation, 800 demonstrations decoded
-    into the accelerator's memory (the device data backend), batch 256, 3500 steps at lr
+    into the accelerator's memory (the device data backend), batch 256, 4000 steps at lr
     1e-3, 10 evaluation episodes per task and suite.
     docs/training.md ("The first hour") says why."""
     demo = _demo()
@@ -498,10 +498,12 @@ def _first_hour_gpu() -> TrainConfig:
         data=with_model_geometry(data, model),
         # Batch 256: 4000 steps of 64 (5 epochs of the ~50k windows) underfit; 4000 of 256
         # halved the held-out action loss (0.206 -> 0.098) and gave 24 % success against
-        # 18 % (bench/NOTES.md, 2026-12-24, sixth). 3500 steps: what one call should hold
-        # after ~215 s of demonstrations and decoding (the compile runs beside them).
+        # 18 % (bench/NOTES.md, 2026-12-24, sixth). That run took two calls; one should now
+        # hold it: the compile runs beside the demonstrations, their frames are encoded in
+        # processes and the records decoded in processes (not yet timed on a GPU; the time
+        # limit of bench/device_first_hour.sh ends training early if not).
         batch_size=256,
-        steps=3500,
+        steps=4000,
         # One learning rate for everything: all of it starts from random weights. 1e-3: on
         # the CPU's shrunk recipe it led 3e-4 at every step of 300 (action loss 0.328 vs
         # 0.370 at step 250), and 1600 steps at 1e-3 gave the first success on the GPU.
@@ -517,7 +519,7 @@ def _first_hour_gpu() -> TrainConfig:
         ),
         # Only the last step (or a signal's) is saved: a periodic checkpoint + policy
         # directory cost ~30 s of the call's training time.
-        checkpoint=CheckpointConfig(every=3500, keep=1),
+        checkpoint=CheckpointConfig(every=4000, keep=1),
         # No depth image: its one-sample forward compiled for ~25 s inside the training
         # time of a 10-minute call (`--log.depth-image-every N` turns it on).
         log=LogConfig(every=50, depth_image_every=0),
