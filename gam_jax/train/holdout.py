@@ -19,6 +19,7 @@ from gam_jax.models.gam import GAM
 from gam_jax.train import state as state_lib
 from gam_jax.train.config import TrainConfig
 from gam_jax.train.data import step_inputs
+from gam_jax.train.precompile import Precompiled
 from gam_jax.train.step import augmented
 
 KEYS = ("loss", "loss_action", "loss_action_direct", "loss_feat", "loss_depth")
@@ -34,9 +35,12 @@ class HoldoutLoss:
       loader: the run's training :class:`~gam_jax.data.device_loader.DeviceLoader`.
       language: the run's language embedder (or None), as for training batches.
       batch_sharding: the training batches' sharding.
+      state: the train state (its params' shapes and shardings): the metrics then compile
+        in a thread from here on (:class:`~gam_jax.train.precompile.Precompiled`), not
+        inside the training at the first evaluation (~30 s on an H100, 2026-12-24).
     """
 
-    def __init__(self, cfg: TrainConfig, loader, language, batch_sharding):
+    def __init__(self, cfg: TrainConfig, loader, language, batch_sharding, state=None):
         self.cfg, self.language, self.sharding = cfg, language, batch_sharding
         self.loaders = {"": loader.holdout(), "train_": loader.fixed()}
         model = GAM(cfg.model)
@@ -47,6 +51,17 @@ class HoldoutLoss:
             return model.loss(params, augmented(batch, augment), jax.random.key(0))[1]
 
         self._metrics = jax.jit(metrics)
+        self._early = None
+        if state is not None:
+            spec = jax.tree_util.tree_map(
+                lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding),
+                state_lib.full_params(state),
+            )
+            b = self.batch(0)
+            shapes = {
+                k: jax.ShapeDtypeStruct(v.shape, v.dtype, sharding=v.sharding) for k, v in b.items()
+            }
+            self._early = Precompiled(self._metrics, spec, shapes, name="the held-out loss")
 
     def batch(self, k: int, prefix: str = "") -> dict:
         """Held-out batch ``k`` (``prefix`` "train_": fixed training batch ``k``) as the
@@ -55,11 +70,22 @@ class HoldoutLoss:
         loader.step = k
         return step_inputs(next(loader), self.cfg, self.language, self.sharding)
 
+    def _fn(self, batch):
+        """The early executable when it fits ``batch``, else the jit."""
+        if self._early is not None:
+            exe = self._early.executable(batch)
+            if exe is not None:
+                return exe
+            self._early = None  # it does not fit (logged once): the jit from now on
+        return self._metrics
+
     def __call__(self, state) -> dict[str, float]:
         params = state_lib.full_params(state)
         out = {}
         for prefix in self.loaders:
             n = self.cfg.log.holdout_batches
-            rows = jax.device_get([self._metrics(params, self.batch(k, prefix)) for k in range(n)])
+            rows = jax.device_get(
+                [self._fn(b)(params, b) for b in map(self.batch, range(n), [prefix] * n)]
+            )
             out |= {f"holdout/{prefix}{k}": float(np.mean([r[k] for r in rows])) for k in KEYS}
         return out

@@ -61,8 +61,8 @@ class Precompiled:
     predicted keys, shapes and dtypes, else None (with the reason logged).
     """
 
-    def __init__(self, step_fn, state_spec, batch_spec: dict):
-        self.batch_spec = batch_spec
+    def __init__(self, step_fn, state_spec, batch_spec: dict, name: str = "the train step"):
+        self.batch_spec, self.name = batch_spec, name
         self.seconds: float | None = None
         self._compiled = None
         self._error: BaseException | None = None
@@ -83,14 +83,17 @@ class Precompiled:
         """The compiled step for ``batch``, or None when it does not fit (see the log)."""
         self._thread.join()
         if self._compiled is None:
-            log.warning("the train step's early compile failed (%r); compiling it now", self._error)
+            log.warning(
+                "%s: the early compile failed (%r); compiling it now", self.name, self._error
+            )
             return None
         want, got = signature(self.batch_spec), signature(batch)
         if want != got:
             diff = sorted(k for k in set(want) | set(got) if want.get(k) != got.get(k))
             log.info(
-                "the first batch is not the predicted one (%s); compiling the train step for it",
+                "the first batch is not the predicted one (%s); compiling %s for it",
                 ", ".join(f"{k}: {got.get(k)} vs predicted {want.get(k)}" for k in diff),
+                self.name,
             )
             return None
         return self._compiled

@@ -289,7 +289,7 @@ def train(
     if cfg.source == "rlds" and cfg.data.holdout > 0:
         from gam_jax.train.holdout import HoldoutLoss
 
-        holdout = HoldoutLoss(cfg, loader, language, batch_sh)
+        holdout = HoldoutLoss(cfg, loader, language, batch_sh, state=state)
 
     per_sample = flops_lib.train_flops_per_sample(cfg.model)
     reporter = Reporter(

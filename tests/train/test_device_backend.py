@@ -77,3 +77,35 @@ def test_logs_the_loss_of_held_out_episodes(tmp_path, records, t5_dir, capsys):
     train_values = [float(ln.split("loss_action ")[2].split()[0]) for ln in lines]
     np.testing.assert_allclose(h["holdout/train_loss_action"], train_values, rtol=1e-3)
     assert h["holdout/train_loss_action"] != h["holdout/loss_action"]
+
+
+def test_the_held_out_loss_compiled_early_is_the_jits(
+    tmp_path, records, t5_dir, monkeypatch, caplog
+):
+    """The held-out loss compiles in a thread from the trainer's start (not at its first
+    evaluation); its values are those of the jit compiling at the first call."""
+    import logging
+
+    from gam_jax.train import holdout as holdout_lib
+
+    cfg = _cfg(tmp_path / "early", records, t5_dir)
+    cfg = cfg.replace(
+        data=dataclasses.replace(cfg.data, holdout=0.34),
+        log=dataclasses.replace(cfg.log, holdout_every=2, holdout_batches=2),
+    )
+    with caplog.at_level(logging.INFO, logger="gam_jax.train.precompile"):
+        early = train(cfg)["holdout"]
+    assert "held-out loss" not in caplog.text  # neither failed nor mismatched
+
+    class Late:  # no early executable: the jit compiles at the first evaluation
+        def __init__(self, *a, **k):
+            pass
+
+        def executable(self, batch):
+            return None
+
+    monkeypatch.setattr(holdout_lib, "Precompiled", Late)
+    late = train(cfg.replace(workdir=str(tmp_path / "late")))["holdout"]
+    assert early.keys() == late.keys() and early["steps"] == [2, 4]
+    for k in early:
+        np.testing.assert_allclose(early[k], late[k], rtol=1e-6, err_msg=k)
