@@ -138,13 +138,9 @@ def main(args: Args) -> int:
         workers = encoder_count(args)
         encoders = None
         if workers:
-            import multiprocessing
+            from gam_jax.utils.processes import spawn_pool
 
-            encoders = stack.enter_context(
-                concurrent.futures.ProcessPoolExecutor(
-                    workers, mp_context=multiprocessing.get_context("spawn")
-                )
-            )
+            encoders = stack.enter_context(spawn_pool(workers))
         pool = stack.enter_context(concurrent.futures.ThreadPoolExecutor(1, "demo-writer"))
         queued: collections.deque = collections.deque()
 
@@ -152,9 +148,9 @@ def main(args: Args) -> int:
             """The episode's record encoding under way in a process, or None."""
             if encoders is None:
                 return None
-            kw = dict(language=ep.language, task=ep.task, source=ep.source)
+            w, kw = writers[0], dict(language=ep.language, task=ep.task, source=ep.source)
             return encoders.submit(
-                encode_episode, *writers[0].encode_args(ep.episode_id, ep.steps), **kw
+                encode_episode, w.name, w.image_size, ep.episode_id, ep.steps, **kw
             )
 
         def write(ep, encoded=None) -> None:

@@ -324,14 +324,10 @@ def build(
     counts = np.zeros(len(sources), np.int64)
     specs = [(src.name, e, start) for src, e, start in jobs]
     if procs > 1:
-        import multiprocessing
+        from gam_jax.utils.processes import spawn_pool
 
-        # spawn: the parent runs JAX's threads, which a fork would copy mid-state.
-        pool = concurrent.futures.ProcessPoolExecutor(
-            procs,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_worker_init,
-            initargs=(cfg, stats_override, with_depth),
+        pool = spawn_pool(
+            procs, initializer=_worker_init, initargs=(cfg, stats_override, with_depth)
         )
         results = pool.map(_worker_episode, specs, chunksize=4)
     else:

@@ -81,10 +81,13 @@ def sim_trajectory(
 
 
 def encode_episode(
-    episode_id: str, steps: Mapping[str, Any], image_size: int, where: str, **kw
+    name: str, image_size: int, episode_id: str, steps: Mapping[str, Any], **kw
 ) -> dict[str, Any]:
-    """:func:`sim_trajectory` with :meth:`SimRecordWriter.encode_args`' positional
-    arguments (a module-level function: a process pool can run it)."""
+    """:func:`sim_trajectory` of episode ``episode_id`` of dataset ``name``, as
+    :meth:`SimRecordWriter.add_episode` encodes it (PNG / JPEG, ~0.2 s an episode at 96
+    px): a module-level function, so a process pool can run it
+    (:meth:`SimRecordWriter.add_trajectory` then adds its result)."""
+    where = f"{name} episode {episode_id!r}"
     return sim_trajectory(episode_id, steps, image_size=image_size, where=where, **kw)
 
 
@@ -135,19 +138,17 @@ class SimRecordWriter:
 
     def add_episode(self, episode_id: str, steps: Mapping[str, Any], **kw) -> None:
         """As ``RLDSWriter.add_episode`` (``language``, ``task``, ``source``, ``has_depth``)."""
-        if self._skip(episode_id):
-            return
-        self.add_trajectory(episode_id, encode_episode(*self.encode_args(episode_id, steps), **kw))
-
-    def encode_args(self, episode_id: str, steps: Mapping[str, Any]) -> tuple:
-        """The positional arguments of :func:`encode_episode` for this writer: the encoding
-        (PNG / JPEG, ~0.2 s an episode at 96 px) can then run in another process."""
-        return episode_id, steps, self.image_size, f"{self.name} episode {episode_id!r}"
+        if not self._skip(episode_id):
+            self._add(
+                episode_id, encode_episode(self.name, self.image_size, episode_id, steps, **kw)
+            )
 
     def add_trajectory(self, episode_id: str, traj: dict) -> None:
-        """Adds an episode :func:`encode_episode` (or :func:`sim_trajectory`) encoded."""
-        if self._skip(episode_id):
-            return
+        """Adds an episode :func:`encode_episode` encoded (elsewhere, e.g. in a process)."""
+        if not self._skip(episode_id):
+            self._add(episode_id, traj)
+
+    def _add(self, episode_id: str, traj: dict) -> None:
         self._pending.append((episode_id, traj))
         if len(self._pending) >= self.per_shard:
             self.flush()

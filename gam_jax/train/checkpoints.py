@@ -372,8 +372,11 @@ def _quiet_abandoned_reads(directory: str | os.PathLike) -> None:
         sys.unraisablehook = _AbandonedReadsHook(sys.unraisablehook)
 
 
-def abstract(tree, shardings):
-    """ShapeDtypeStructs of ``tree`` carrying ``shardings`` (a restore target)."""
+def abstract(tree, shardings=None):
+    """ShapeDtypeStructs of ``tree`` carrying ``shardings`` (a restore target), or the
+    leaves' own shardings when None (arrays: a compile's input spec)."""
+    if shardings is None:
+        shardings = jax.tree_util.tree_map(lambda x: x.sharding, tree)
     return jax.tree_util.tree_map(
         lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), tree, shardings
     )

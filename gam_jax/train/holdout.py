@@ -17,6 +17,7 @@ import numpy as np
 
 from gam_jax.models.gam import GAM
 from gam_jax.train import state as state_lib
+from gam_jax.train.checkpoints import abstract
 from gam_jax.train.config import TrainConfig
 from gam_jax.train.data import step_inputs
 from gam_jax.train.precompile import Precompiled
@@ -52,16 +53,9 @@ class HoldoutLoss:
 
         self._metrics = jax.jit(metrics)
         self._early = None
-        if state is not None:
-            spec = jax.tree_util.tree_map(
-                lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding),
-                state_lib.full_params(state),
-            )
-            b = self.batch(0)
-            shapes = {
-                k: jax.ShapeDtypeStruct(v.shape, v.dtype, sharding=v.sharding) for k, v in b.items()
-            }
-            self._early = Precompiled(self._metrics, spec, shapes, name="the held-out loss")
+        if state is not None:  # specs, not the arrays: the train step donates the state
+            params, batch = abstract(state_lib.full_params(state)), abstract(self.batch(0))
+            self._early = Precompiled(self._metrics, params, batch, name="the held-out loss")
 
     def batch(self, k: int, prefix: str = "") -> dict:
         """Held-out batch ``k`` (``prefix`` "train_": fixed training batch ``k``) as the
@@ -84,8 +78,7 @@ class HoldoutLoss:
         out = {}
         for prefix in self.loaders:
             n = self.cfg.log.holdout_batches
-            rows = jax.device_get(
-                [self._fn(b)(params, b) for b in map(self.batch, range(n), [prefix] * n)]
-            )
+            batches = [self.batch(k, prefix) for k in range(n)]
+            rows = jax.device_get([self._fn(b)(params, b) for b in batches])
             out |= {f"holdout/{prefix}{k}": float(np.mean([r[k] for r in rows])) for k in KEYS}
         return out

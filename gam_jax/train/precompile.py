@@ -54,11 +54,12 @@ def signature(batch) -> dict:
 
 
 class Precompiled:
-    """``step_fn`` (a jitted train step) lowered and compiled for ``(state_spec,
-    batch_spec)`` in a daemon thread from construction on.
+    """``step_fn`` (a jitted ``(state, batch)`` function: the train step, the held-out
+    loss) lowered and compiled for ``(state_spec, batch_spec)`` in a daemon thread from
+    construction on; ``name`` says which in the log.
 
-    ``executable(batch)`` waits for it and returns the compiled step if ``batch`` has the
-    predicted keys, shapes and dtypes, else None (with the reason logged).
+    ``executable(batch)`` waits for it and returns the compiled function if ``batch`` has
+    the predicted keys, shapes and dtypes, else None (with the reason logged).
     """
 
     def __init__(self, step_fn, state_spec, batch_spec: dict, name: str = "the train step"):

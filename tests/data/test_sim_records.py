@@ -96,22 +96,19 @@ def test_direct_writer_resumes(tmp_path):
 
 def test_records_encoded_in_processes_are_the_writers_own(tmp_path):
     """make_demos' encode_workers: the frames encoded in spawned processes
-    (``encode_episode`` of ``encode_args``), then added in order, give the same shards as
+    (``encode_episode``), then added in order, give the same shards as
     the writer encoding them itself; an id given twice is still refused."""
-    import concurrent.futures
-    import multiprocessing
-
     from gam_jax.data.sim_records import encode_episode
+    from gam_jax.utils.processes import spawn_pool
 
     kw = dict(task="pick", source="test")
     with SimRecordWriter(tmp_path / "own", "gam_sim_p", image_size=S, episodes_per_shard=2) as w:
         for eid, T, depth in EPISODES:
             w.add_episode(eid, _steps(T, T, depth), language=f"do {eid}", **kw)
-    ctx = multiprocessing.get_context("spawn")
     w = SimRecordWriter(tmp_path / "procs", "gam_sim_p", image_size=S, episodes_per_shard=2)
-    with w, concurrent.futures.ProcessPoolExecutor(2, mp_context=ctx) as pool:
+    with w, spawn_pool(2) as pool:
         futures = [
-            (eid, pool.submit(encode_episode, *w.encode_args(eid, _steps(T, T, depth)),
+            (eid, pool.submit(encode_episode, w.name, w.image_size, eid, _steps(T, T, depth),
                               language=f"do {eid}", **kw))
             for eid, T, depth in EPISODES
         ]  # fmt: skip
