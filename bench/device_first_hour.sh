@@ -146,16 +146,8 @@ records() {
 }
 records >/dev/null 2>&1
 # The newest policy directory, and in one Python start the launch/evaluate.py flags of the
-# run's final evaluation and of its training-scenes evaluation (nominal, the
-# demonstrations' scenes: --demo-layouts with their seed 0 and suite, no video).
-POLICY=$(ls -d "$WORK"/policy_* 2>/dev/null | awk -F_ '{print $NF, $0}' | sort -n | tail -1 | cut -d' ' -f2-)
-{ read -r FINAL_ARGS; read -r SCENE_ARGS; } < <($PY -c "import sys
-from gam_jax.train.evaluation import final_sim_config
-from gam_jax.train.trainer import load_run_config
-c = load_run_config(sys.argv[1]); e = final_sim_config(c)
-base = ['--suite', e.suite, '--episodes', str(e.episodes), '--num-envs', str(c.eval.num_envs)]
-print(' '.join(base + ['--seed', str(e.seed), '--video-envs', str(e.video_envs), '--perturb', *e.perturb]))
-print(' '.join(base + ['--seed', '0', '--video-envs', '0', '--demo-layouts', '--demo-suite', c.demos.suite]))" "$WORK" 2>/dev/null)
+# run's final evaluation and of its training-scenes evaluation (bench/first_hour.py).
+{ read -r POLICY; read -r FINAL_ARGS; read -r SCENE_ARGS; } < <($PY -m bench.first_hour "$WORK" --eval-args 2>/dev/null)
 if [ ! -f "$WORK/eval/report.json" ]; then
   # Training was cut short (SIGTERM: the trainer saved a policy directory) or failed: evaluate
   # the newest policy directory with what time is left, the same settings as the final one.

@@ -1,6 +1,7 @@
 """Benchmark records of a first-hour run (``launch/pretrain.py`` with a final evaluation).
 
     python -m bench.first_hour RUN_DIR --out first_hour.json [--variant no-future-losses]
+    python -m bench.first_hour RUN_DIR --eval-args   # newest policy, launch/evaluate.py flags
 
 Reads ``RUN_DIR/report.json`` (stage wall times, written by ``launch/pretrain.py``),
 ``RUN_DIR/eval/report.json`` (the simulator's report; written by the final evaluation or by
@@ -146,6 +147,29 @@ def _suite_records(ev: dict, common: dict, scenes: str) -> list[dict]:
     return out
 
 
+def newest_policy(run: Path) -> Path | None:
+    """The run's ``policy_<step>`` directory of the highest step, or None."""
+    dirs = [(step_of_dir(d), d) for d in Path(run).glob("policy_*") if d.is_dir()]
+    dirs = [(s, d) for s, d in dirs if s is not None]
+    return max(dirs)[1] if dirs else None
+
+
+def eval_args(run: Path) -> tuple[list[str], list[str]]:
+    """``launch/evaluate.py`` flags of the run's final evaluation (its suites, episodes,
+    worlds, seed, video, perturbations) and of the same policy on its demonstrations' scenes
+    (nominal, ``--demo-layouts`` with their seed 0 and suite, no video)."""
+    from gam_jax.train.evaluation import final_sim_config
+    from gam_jax.train.trainer import load_run_config
+
+    c = load_run_config(run)
+    e = final_sim_config(c)
+    base = ["--suite", e.suite, "--episodes", str(e.episodes), "--num-envs", str(c.eval.num_envs)]
+    final = base + ["--seed", str(e.seed), "--video-envs", str(e.video_envs)]
+    final += ["--perturb", *e.perturb] if e.perturb else []
+    scenes = base + ["--seed", "0", "--video-envs", "0", "--demo-layouts"]
+    return final, scenes + ["--demo-suite", c.demos.suite]
+
+
 def line(r: dict) -> str:
     """One printed line per record."""
     rate = "none (no evaluation)" if r["success_rate"] is None else f"{r['success_rate']:.3f}"
@@ -160,9 +184,23 @@ def line(r: dict) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", type=Path, help="the run's work directory")
-    ap.add_argument("--out", required=True, help="JSON file to write (a list of records)")
+    ap.add_argument("--out", help="JSON file to write (a list of records)")
     ap.add_argument("--variant", default="full", help="label, e.g. no-future-losses")
+    ap.add_argument(
+        "--eval-args",
+        action="store_true",
+        help="print three lines instead: the newest policy directory (empty if none), the "
+        "launch/evaluate.py flags of the final evaluation, those of the training scenes'",
+    )
     args = ap.parse_args(argv)
+    if args.eval_args:
+        final, scenes = eval_args(args.run)
+        print(newest_policy(args.run) or "")
+        print(" ".join(final))
+        print(" ".join(scenes))
+        return 0
+    if not args.out:
+        ap.error("--out is required (or --eval-args)")
     from bench import envinfo
 
     recs = records(args.run, args.variant, envinfo.environment(("jax",)))
