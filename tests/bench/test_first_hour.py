@@ -120,3 +120,38 @@ def test_training_scene_records_follow_the_fresh_ones(tmp_path):
     ]
     assert "(training scenes)" in first_hour.line(recs[2])
     assert "training" not in first_hour.line(recs[0])
+
+
+def test_eval_args_are_the_final_evaluations_and_the_newest_policy(tmp_path):
+    """device_first_hour.sh and device_reevaluate.sh evaluate with these flags: the run's
+    final-evaluation settings, and the policy directory of the highest step (not the last
+    in name order: policy_900 < policy_1000)."""
+    import dataclasses
+
+    from gam_jax.train.config import get_config
+    from gam_jax.utils.config import to_dict
+
+    cfg = get_config("first-hour-gpu")
+    cfg = cfg.replace(eval=dataclasses.replace(cfg.eval, final_episodes=3, num_envs=7))
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps(to_dict(cfg)))
+    assert first_hour.newest_policy(run) is None
+    for step in (900, 1000):
+        (run / f"policy_{step}").mkdir()
+    (run / "policy_notes").mkdir()
+    assert first_hour.newest_policy(run) == run / "policy_1000"
+    final, scenes = first_hour.eval_args(run)
+    assert (
+        final
+        == (
+            "--suite all --episodes 3 --num-envs 7 --seed 1 --video-envs 16 --perturb camera:3"
+        ).split()
+    )
+    assert (
+        scenes
+        == (
+            "--suite all --episodes 3 --num-envs 7 --seed 0 --video-envs 0 --demo-layouts "
+            "--demo-suite all"
+        ).split()
+    )
