@@ -39,7 +39,8 @@
 # 480), EVAL_RESERVE_S (seconds after BUDGET_S for the final evaluation, 110; then pretrain.py
 # gets SIGTERM, its trainer saves if still training, and what is left evaluates that policy
 # and the training scenes; together inside a 600 s call), WORKROOT (/tmp/first_hour), FRESH_DATA (1: new
-# demonstrations per variant), TRAIN_SCENES (1: also evaluate the policy on its own
+# demonstrations per variant), REEVAL ("TAG FLAGS": evaluate the policy again with more
+# launch/evaluate.py flags, e.g. "chunk4 --chunk 4", instead of the training scenes), TRAIN_SCENES (1: also evaluate the policy on its own
 # demonstrations' scenes, `launch/evaluate.py --demo-layouts`, when the reserve has time), FIRST_HOUR_ARGS (more pretrain.py flags), RUN_TAG (a label for
 # a run of other flags on the same demonstrations), XLA_CACHE_MIN_S (5: the
 # shortest compile XLA's persistent cache keeps), CACHES (1: keep and return the caches). Each stage line
@@ -165,9 +166,17 @@ if [ ! -f "$WORK/eval/report.json" ]; then
 fi
 # The same policy on the scenes of its own demonstrations, with what is left of the
 # evaluation reserve: success there and not on the fresh scenes above says the policy
-# memorised its scenes (TRAIN_SCENES=0: skip).
+# memorised its scenes (TRAIN_SCENES=0: skip). REEVAL="TAG FLAGS" instead evaluates the
+# policy once more with the final evaluation's settings and those launch/evaluate.py flags,
+# e.g. REEVAL="chunk4 --chunk 4" (bench/device_reevaluate.sh: $OUT/report_chunk4.json).
 LEFT=$(( BUDGET_S + EVAL_RESERVE_S - ($(date +%s) - START) ))
-if [ "${TRAIN_SCENES:-1}" = 1 ] && [ -n "$POLICY" ] && [ -n "${SCENE_ARGS:-}" ] && [ "$LEFT" -gt 30 ]; then
+if [ -n "${REEVAL:-}" ] && [ -n "$POLICY" ] && [ "$LEFT" -gt 30 ]; then
+  say "REEVAL: $REEVAL ($LEFT s left)"
+  # shellcheck disable=SC2086  # TAG and flags split on purpose
+  WORK=$WORK TOTAL_S=$LEFT OUT=$OUT PYTHON=$PY PNG=0 bash bench/device_reevaluate.sh $REEVAL | tail -25
+fi
+LEFT=$(( BUDGET_S + EVAL_RESERVE_S - ($(date +%s) - START) ))
+if [ "${TRAIN_SCENES:-1}" = 1 ] && [ -z "${REEVAL:-}" ] && [ -n "$POLICY" ] && [ -n "${SCENE_ARGS:-}" ] && [ "$LEFT" -gt 30 ]; then
   say "training scenes: evaluating $POLICY on its demonstrations' scenes ($LEFT s left)"
   # shellcheck disable=SC2086
   timeout -s TERM "$LEFT" $PY launch/evaluate.py "$POLICY" $SCENE_ARGS \

@@ -7,8 +7,9 @@
 #   WORK=/tmp/first_hour/full bash bench/device_reevaluate.sh chunk4 --chunk 4
 # (carry nothing: the call after bench/device_first_hour.sh finds the unpacked sites, the
 # compile caches and the run in /tmp). $OUT: report_<tag>.json (the simulator's report),
-# rollouts_<tag>.png, evaluate_<tag>.log. Knobs: WORK (/tmp/first_hour/full), TOTAL_S (540:
-# evaluate.py's deadline), PYTHON (python3).
+# rollouts_<tag>.png (PNG=0: not; a call returns 8 files); the log goes to stdout and
+# $WORK/evaluate_<tag>.log. Knobs: WORK (/tmp/first_hour/full), TOTAL_S (540: evaluate.py's
+# deadline), PYTHON (python3).
 # CPU rehearsal (a rehearsal run of bench/device_first_hour.sh's header in /tmp/fh/w):
 #   PYTHON=.venv/bin/python OUT=/tmp/fh/re WORK=/tmp/fh/w/full bash bench/device_reevaluate.sh chunk4 --chunk 4
 set -u
@@ -31,9 +32,9 @@ if ! $PY -c "import mujoco, warp" 2>/dev/null; then source bench/device_sim_env.
 say "evaluating $POLICY: $FINAL_ARGS $*"
 # shellcheck disable=SC2086  # the flag list splits on purpose
 timeout -s TERM "${TOTAL_S:-540}" $PY launch/evaluate.py "$POLICY" $FINAL_ARGS "$@" \
-  --out "$WORK/eval_$TAG" 2>&1 | grep --line-buffered -v "it/s\|step/s" | tee "$OUT/evaluate_$TAG.log"
+  --out "$WORK/eval_$TAG" 2>&1 | grep --line-buffered -v "it/s\|step/s" | tee "$WORK/evaluate_$TAG.log"
 RC=${PIPESTATUS[0]}
 cp "$WORK/eval_$TAG/report.json" "$OUT/report_$TAG.json" 2>/dev/null
-cp "$WORK/eval_$TAG/rollouts.png" "$OUT/rollouts_$TAG.png" 2>/dev/null
+[ "${PNG:-1}" = 1 ] && cp "$WORK/eval_$TAG/rollouts.png" "$OUT/rollouts_$TAG.png" 2>/dev/null
 say "evaluate.py exited $RC"
 exit "$RC"
