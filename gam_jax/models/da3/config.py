@@ -47,9 +47,6 @@ class DA3Config:
       param_dtype: dtype of backbone params made by :func:`init` and by the importer.
       dtype: compute dtype of the backbone (softmax and LayerNorm statistics stay fp32).
       head_dtype: params and compute dtype of the depth head (fp32 keeps depth exact).
-      head_compute_dtype: the depth head's compute dtype when it differs from its params'
-        (None: ``head_dtype``); ``bfloat16`` with fp32 params is mixed precision for a
-        head that trains (its masters stay fp32; the outputs are fp32 either way).
       ref_view_strategy: reference-view choice of :func:`forward` for >= 3 views
         (the package default is ``"saddle_balanced"``); GAM's deep path always uses
         slot 0.
@@ -81,7 +78,6 @@ class DA3Config:
     param_dtype: DTypeName = "float32"
     dtype: DTypeName = "float32"
     head_dtype: DTypeName = "float32"
-    head_compute_dtype: DTypeName | None = None
     ref_view_strategy: RefViewStrategy = "saddle_balanced"
     remat: RematPolicy = "none"
     scan: bool = False
@@ -125,17 +121,10 @@ class DA3Config:
         for f in ("param_dtype", "dtype", "head_dtype"):
             if getattr(self, f) not in _DTYPES:
                 bad(f, f"must be one of {_DTYPES}")
-        if self.head_compute_dtype not in (None, *_DTYPES):
-            bad("head_compute_dtype", f"must be None or one of {_DTYPES}")
         if self.ref_view_strategy not in REF_VIEW_STRATEGIES:
             bad("ref_view_strategy", f"must be one of {REF_VIEW_STRATEGIES}")
         if not isinstance(self.scan, bool):
             bad("scan", "must be a bool")
-
-    @property
-    def head_compute(self) -> str:
-        """The depth head's compute dtype (``head_compute_dtype``, else ``head_dtype``)."""
-        return self.head_compute_dtype or self.head_dtype
 
     @property
     def head_dim(self) -> int:

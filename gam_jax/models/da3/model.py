@@ -157,7 +157,7 @@ class DA3:
             features=c.head_features,
             out_channels=tuple(c.head_out_channels),
             patch_size=c.patch_size,
-            dtype=_dt(c.head_compute),
+            dtype=_dt(c.head_dtype),
             param_dtype=_dt(c.head_dtype),
         )
 
@@ -548,8 +548,7 @@ class DA3:
         *,
         return_ray: bool = False,
     ):
-        """The DualDPT head, in ``head_dtype`` (float32 by default; computing in
-        ``head_compute_dtype`` when set).
+        """The DualDPT head, in ``head_dtype`` (float32 by default).
 
         Args:
           features: the 4 out-layer features, each (B, S, P, 2D).
@@ -573,7 +572,7 @@ class DA3:
                 f"features must be (B, S, {grid[0] * grid[1]}, {2 * c.width}) for image "
                 f"{tuple(image_hw)}, got {tuple(features[0].shape)}"
             )
-        flat = [f.reshape(b * s, p, ch).astype(_dt(c.head_compute)) for f in features]
+        flat = [f.reshape(b * s, p, ch).astype(_dt(c.head_dtype)) for f in features]
         out = self._head.apply({"params": params["head"]}, flat, grid, tuple(image_hw))
         out = {k: v.reshape(b, s, *v.shape[1:]) for k, v in out.items()}
         if return_ray:

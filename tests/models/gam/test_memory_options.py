@@ -257,39 +257,6 @@ def test_frozen_head_passes_gradient_without_weight_gradients(params):
     assert rel(flat(gbf[1]), flat(g32[1])) <= 0.1
 
 
-def test_head_computes_in_bf16_from_fp32_params(params):
-    """head_compute_dtype: the trained head of the first-hour preset in mixed precision:
-    its convolutions take bf16, its params and their gradients stay fp32, the depth and
-    its loss stay close to fp32's."""
-    d = CFG.backbone.width
-    feats = [jnp.asarray(np.random.default_rng(i).standard_normal((1, 2, 4, 2 * d)), jnp.float32)
-             for i in range(4)]  # fmt: skip
-    mixed = gam.GAM(CFG.replace(backbone=CFG.backbone.replace(head_compute_dtype="bfloat16")))
-
-    def loss(head, model):
-        depth, _ = model.da3.depth_head({"head": head}, feats, (28, 28))
-        return jnp.mean(jnp.log(depth)), depth
-
-    head = params["da3"]["head"]
-    convs = [
-        e
-        for e in _eqns(jax.make_jaxpr(lambda h: loss(h, mixed))(head).jaxpr)
-        if e.primitive.name == "conv_general_dilated"
-    ]
-    assert convs and all(v.aval.dtype == BF16 for e in convs for v in e.invars)
-    grad = jax.jit(jax.grad(lambda h, m: loss(h, m)[0]), static_argnums=1)
-    g32, gmix = grad(head, gam.GAM(CFG)), grad(head, mixed)
-    assert {a.dtype for a in jax.tree.leaves(gmix)} == {np.dtype(np.float32)}
-    (l32, d32), (lmix, dmix) = loss(head, gam.GAM(CFG)), loss(head, mixed)
-    assert dmix.dtype == jnp.float32 and rel(dmix, d32) <= 5e-2
-    assert abs(float(lmix) - float(l32)) <= 2e-2 * abs(float(l32)) + 1e-2
-    a, b = flat(gmix), flat(g32)  # bf16's round-off moves single entries; the direction holds
-    cos = float(a @ b / np.linalg.norm(a) / np.linalg.norm(b))
-    assert cos >= 0.99, cos
-    with pytest.raises(ValueError, match="head_compute_dtype"):
-        CFG.backbone.replace(head_compute_dtype="int8")
-
-
 def test_shallow_encoder_runs_in_bf16_from_bf16_params(params, inputs):
     cfg = small_config(dtype="bfloat16")
     model = gam.GAM(cfg)
