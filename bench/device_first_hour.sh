@@ -38,12 +38,14 @@
 # script's start at which training ends, as at its last step: pretrain.py's --time-limit-s;
 # 480), EVAL_RESERVE_S (seconds after BUDGET_S for the final evaluation, 110; then pretrain.py
 # gets SIGTERM, its trainer saves if still training, and what is left evaluates that policy
-# and the training scenes; together inside a 600 s call), WORKROOT (/tmp/first_hour), FRESH_DATA (1: new
-# demonstrations per variant), REEVAL ("TAG FLAGS": evaluate the policy again with more
-# launch/evaluate.py flags, e.g. "chunk4 --chunk 4", instead of the training scenes), TRAIN_SCENES (1: also evaluate the policy on its own
-# demonstrations' scenes, `launch/evaluate.py --demo-layouts`, when the reserve has time), FIRST_HOUR_ARGS (more pretrain.py flags), RUN_TAG (a label for
-# a run of other flags on the same demonstrations), XLA_CACHE_MIN_S (5: the
-# shortest compile XLA's persistent cache keeps), CACHES (1: keep and return the caches). Each stage line
+# and the training scenes; together inside a 600 s call), WORKROOT (/tmp/first_hour),
+# FRESH_DATA (1: new demonstrations per variant), TRAIN_SCENES (1: also evaluate the policy
+# on its own demonstrations' scenes, `launch/evaluate.py --demo-layouts`, when the reserve
+# has time), REEVAL ("TAG FLAGS": instead evaluate the policy again with more
+# launch/evaluate.py flags, e.g. "chunk4 --chunk 4"; bench/device_reevaluate.sh),
+# FIRST_HOUR_ARGS (more pretrain.py flags), RUN_TAG (a label for a run of other flags on the
+# same demonstrations), XLA_CACHE_MIN_S (5: the shortest compile XLA's persistent cache
+# keeps), CACHES (1: keep and return the caches). Each stage line
 # carries the seconds since the script started ("== [ 123 s] ..."), pretrain.py's own lines
 # the seconds since it started ("[   45 s] ..."). CPU rehearsal at tiny scale with TensorFlow
 # hidden from every process (bench/no_tensorflow; 359 s on 2 loaded cores; bench/NOTES.md,
