@@ -175,7 +175,7 @@ LEFT=$(( BUDGET_S + EVAL_RESERVE_S - ($(date +%s) - START) ))
 if [ -n "${REEVAL:-}" ] && [ -n "$POLICY" ] && [ "$LEFT" -gt 30 ]; then
   say "REEVAL: $REEVAL ($LEFT s left)"
   # shellcheck disable=SC2086  # TAG and flags split on purpose
-  WORK=$WORK TOTAL_S=$LEFT OUT=$OUT PYTHON=$PY PNG=0 bash bench/device_reevaluate.sh $REEVAL | tail -25
+  WORK=$WORK TOTAL_S=$LEFT OUT=$OUT PYTHON=$PY PNG=0 bash bench/device_reevaluate.sh $REEVAL
 fi
 LEFT=$(( BUDGET_S + EVAL_RESERVE_S - ($(date +%s) - START) ))
 if [ "${TRAIN_SCENES:-1}" = 1 ] && [ -z "${REEVAL:-}" ] && [ -n "$POLICY" ] && [ -n "${SCENE_ARGS:-}" ] && [ "$LEFT" -gt 30 ]; then

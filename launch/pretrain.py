@@ -138,11 +138,15 @@ def check_demo_convention(root: Path) -> None:
             )
 
 
+def demo_only(cfg) -> bool:
+    """Whether the mixture is the simulator's demonstrations alone (``gam_sim``)."""
+    return [s.name for s in cfg.data.mixture.specs()] == ["gam_sim"]
+
+
 def demos_to_write(cfg) -> bool:
     """Whether :func:`ensure_demo_data` will write demonstrations (a gam_sim-only mixture
     whose dataset is missing)."""
-    names = [s.name for s in cfg.data.mixture.specs()]
-    return names == ["gam_sim"] and demo_data_missing(cfg, Path(cfg.data.data_dir).expanduser())
+    return demo_only(cfg) and demo_data_missing(cfg, Path(cfg.data.data_dir).expanduser())
 
 
 def compile_beside_demos(cfg):
@@ -168,7 +172,7 @@ def ensure_demo_data(cfg) -> bool:
     whether it wrote them."""
     root = Path(cfg.data.data_dir).expanduser()
     if not demos_to_write(cfg):
-        if [s.name for s in cfg.data.mixture.specs()] == ["gam_sim"]:
+        if demo_only(cfg):
             check_demo_convention(root)
         return False
     cmd = demo_command(cfg, root)

@@ -36,12 +36,16 @@ class HoldoutLoss:
       loader: the run's training :class:`~gam_jax.data.device_loader.DeviceLoader`.
       language: the run's language embedder (or None), as for training batches.
       batch_sharding: the training batches' sharding.
-      state: the train state (its params' shapes and shardings): the metrics then compile
-        in a thread from here on (:class:`~gam_jax.train.precompile.Precompiled`), not
-        inside the training at the first evaluation (~30 s on an H100, 2026-12-24).
+      state, batch_spec: the train state (its params' shapes and shardings) and the train
+        step's predicted batch (:func:`~gam_jax.train.precompile.predicted_batch`; the
+        held-out batches are alike): with both the metrics compile in a thread from here on
+        (:class:`~gam_jax.train.precompile.Precompiled`), not inside the training at the
+        first evaluation (~30 s on an H100, 2026-12-24).
     """
 
-    def __init__(self, cfg: TrainConfig, loader, language, batch_sharding, state=None):
+    def __init__(
+        self, cfg: TrainConfig, loader, language, batch_sharding, state=None, batch_spec=None
+    ):
         self.cfg, self.language, self.sharding = cfg, language, batch_sharding
         self.loaders = {"": loader.holdout(), "train_": loader.fixed()}
         model = GAM(cfg.model)
@@ -53,9 +57,9 @@ class HoldoutLoss:
 
         self._metrics = jax.jit(metrics)
         self._early = None
-        if state is not None:  # specs, not the arrays: the train step donates the state
-            params, batch = abstract(state_lib.full_params(state)), abstract(self.batch(0))
-            self._early = Precompiled(self._metrics, params, batch, name="the held-out loss")
+        if state is not None and batch_spec is not None:  # the train step donates the state
+            params = abstract(state_lib.full_params(state))
+            self._early = Precompiled(self._metrics, params, batch_spec, name="the held-out loss")
 
     def batch(self, k: int, prefix: str = "") -> dict:
         """Held-out batch ``k`` (``prefix`` "train_": fixed training batch ``k``) as the

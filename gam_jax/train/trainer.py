@@ -289,7 +289,9 @@ def train(
     if cfg.source == "rlds" and cfg.data.holdout > 0:
         from gam_jax.train.holdout import HoldoutLoss
 
-        holdout = HoldoutLoss(cfg, loader, language, batch_sh, state=state)
+        holdout = HoldoutLoss(
+            cfg, loader, language, batch_sh, state=state, batch_spec=precompiled.batch_spec
+        )
 
     per_sample = flops_lib.train_flops_per_sample(cfg.model)
     reporter = Reporter(
