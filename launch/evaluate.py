@@ -67,6 +67,12 @@ class Args:
     """Most worlds simulated together (fewer when the episodes need fewer)."""
     chunk: int | None = None
     """Control steps executed open loop per policy call (default: the policy's C; 8)."""
+    expert_noise: float = 0.0
+    """``expert`` only: execute the experts' actions with Gaussian noise of this standard
+    deviation (action units, motion dimensions): how much execution error the tasks
+    tolerate (``make_demos.py --action-noise`` writes demonstrations so)."""
+    expert_noise_hold: int = 1
+    """``expert`` only: control steps each noise draw is held for."""
     seed: int | None = None
     """Base seed: episode i draws its randomness from (seed, i) (protocol's; 0)."""
     demo_layouts: bool = False
@@ -111,7 +117,11 @@ def make_policy(args: Args, control, num_envs: int, seed: int = 0):
     size = DEFAULT_IMAGE_SIZE if args.image_size is None else args.image_size
     chunk = DEFAULT_CHUNK if args.chunk is None else args.chunk
     if args.checkpoint == "expert":
-        return policies.ExpertPolicy(), size, chunk
+        return policies.ExpertPolicy(args.expert_noise, args.expert_noise_hold), size, chunk
+    if args.expert_noise or args.expert_noise_hold != 1:
+        raise ValueError(
+            "--expert-noise / --expert-noise-hold apply to the 'expert' checkpoint only"
+        )
     if args.checkpoint == "random":
         return policies.RandomPolicy(chunk=chunk, seed=seed), size, chunk
     path = Path(args.checkpoint)

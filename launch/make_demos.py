@@ -60,6 +60,13 @@ class Args:
     rlds: bool = True
     """Write the TFRecord RLDS dataset under ``out`` (needs TensorFlow); ``--no-rlds`` with
     ``--arrayrecord`` writes only the episode records."""
+    action_noise: float = 0.0
+    """Noise injection (DART): the experts execute their actions plus Gaussian noise of
+    this standard deviation (action units, motion dimensions, clipped to [-1, 1]); the
+    recorded actions are the experts' own, so the demonstrations show corrections from
+    states a policy's errors lead to. Failed attempts are still dropped. 0: clean."""
+    noise_hold: int = 1
+    """Control steps each noise draw is held for (1: white noise; 8: a chunk-long drift)."""
     encode_workers: int = -1
     """With ``--no-rlds``: processes that encode the episode records' frames (PNG / JPEG,
     ~0.2 s an episode at 96 px), the writer thread only writing them. One thread encoding
@@ -97,6 +104,10 @@ def main(args: Args) -> int:
             raise UserError("--no-rlds writes nothing: give --arrayrecord DIR as well")
         if args.encode_workers < -1:
             raise UserError(f"--encode-workers must be >= -1, got {args.encode_workers}")
+        if not 0 <= args.action_noise <= 1:
+            raise UserError(f"--action-noise must be in [0, 1], got {args.action_noise}")
+        if args.noise_hold < 1:
+            raise UserError(f"--noise-hold must be >= 1, got {args.noise_hold}")
         names = tasks.resolve_suite(args.suite)
         cfg = EnvConfig(scene=SceneConfig(robot=args.robot), image_size=args.image_size, depth=True)
         writers = []
@@ -183,6 +194,8 @@ def main(args: Args) -> int:
             chunk=args.chunk,
             skip=done,
             on_steps=on_steps,
+            action_noise=args.action_noise,
+            noise_hold=args.noise_hold,
         )
         for i, (ep, eid, ok) in enumerate(runs):
             task = plan[int(eid.split("_")[1])] if ep is None else ep.task

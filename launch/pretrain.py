@@ -114,27 +114,46 @@ def demo_command(cfg, root: Path) -> list[str]:
         "--suite",
         demos.suite,
     ]
+    if demos.action_noise:
+        cmd += ["--action-noise", str(demos.action_noise), "--noise-hold", str(demos.noise_hold)]
     if cfg.data.reads_episode_records:
         cmd += ["--no-rlds", "--arrayrecord", str(root)]
     return cmd
 
 
-def check_demo_convention(root: Path) -> None:
+def check_demo_convention(root: Path, demos=None) -> None:
     """Refuses demonstrations whose ``make_demos.json`` records another proprio rotation
     convention than the simulator's (``gam_jax.sim.state.PROPRIO_ROTATION``; none recorded =
     the [0, pi] axis-angle of before 2026-12-23): trained on them, a policy would see other
-    proprio in its evaluation."""
+    proprio in its evaluation. With ``demos`` (the run's ``DemoConfig``), also those
+    written with other execution noise than it asks for (none recorded = clean): reusing
+    clean demonstrations for a noise-injection run would quietly train on the wrong data."""
     from gam_jax.sim.state import PROPRIO_ROTATION
     from gam_jax.utils.cli import UserError
     from gam_jax.utils.files import read_json
 
     for f in sorted(root.glob("gam_sim/*/make_demos.json")):
-        got = read_json(f).get("proprio_rotation", "axis_angle (before 2026-12-23)")
+        info = read_json(f)
+        got = info.get("proprio_rotation", "axis_angle (before 2026-12-23)")
         if got != PROPRIO_ROTATION:
             raise UserError(
                 f"{f}: these demonstrations carry proprio rotations as {got!r}, the simulator now "
                 f"gives {PROPRIO_ROTATION!r} (docs/sim.md, proprio): delete {f.parent.parent} "
                 "and run again to rewrite them"
+            )
+        if demos is None:
+            continue
+        args = info.get("args", {})
+        noise = (float(args.get("action_noise", 0.0)), int(args.get("noise_hold", 1)))
+        want = (float(demos.action_noise), int(demos.noise_hold))
+        if noise[0] == want[0] == 0.0:
+            continue  # clean either way: the hold does not matter
+        if noise != want:
+            raise UserError(
+                f"{f}: these demonstrations were written with --action-noise {noise[0]} "
+                f"--noise-hold {noise[1]}, this run asks for --demos.action-noise {want[0]} "
+                f"--demos.noise-hold {want[1]}: point --data.data-dir at another directory "
+                f"(they are written there) or delete {f.parent.parent}"
             )
 
 
@@ -173,7 +192,7 @@ def ensure_demo_data(cfg) -> bool:
     root = Path(cfg.data.data_dir).expanduser()
     if not demos_to_write(cfg):
         if demo_only(cfg):
-            check_demo_convention(root)
+            check_demo_convention(root, cfg.demos)
         return False
     cmd = demo_command(cfg, root)
     kind = "episode records" if cfg.data.reads_episode_records else "RLDS"

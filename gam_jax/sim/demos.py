@@ -61,6 +61,8 @@ def rollouts(
     chunk: int = 8,
     skip=None,
     on_steps=None,
+    action_noise: float = 0.0,
+    noise_hold: int = 1,
 ) -> Iterator[tuple[Episode | None, str, bool]]:
     """Yields ``(episode or None, episode_id, success)`` for every planned episode.
 
@@ -76,6 +78,9 @@ def rollouts(
         batch that ends early or is skipped reports the rest of its budget), so that
         progress shows while a batch runs, not only when its episodes end together; they
         add up to :func:`control_steps`.
+      action_noise, noise_hold: execution noise of the experts (the recorded actions stay
+        clean; :meth:`~gam_jax.sim.env.BatchedEnv.run_expert`); an episode's noise depends
+        only on its key, so resuming reproduces it.
     """
     if env.renderer is None or not env.config.depth:
         raise ValueError("make_demos needs a BatchedEnv with render=True and depth=True")
@@ -83,6 +88,7 @@ def rollouts(
     plan, batches = _batches(task_names, episodes_per_task, N)
     control = env.config.control
     report = on_steps or (lambda n: None)
+    noise = dict(action_noise=float(action_noise), noise_hold=int(noise_hold))
     for idx, real in batches:
         eids = [f"episode_{i:07d}" for i in idx]
         task = plan[idx]
@@ -104,7 +110,7 @@ def rollouts(
         # unfinished worlds' steps; depth is kept as uint16 millimetres).
         bufs: dict[int, dict[str, list[np.ndarray]]] = {j: {} for j in np.flatnonzero(real)}
         ran = 0
-        nxt = env.run_expert(s, mem, steps=chunk, record=True)
+        nxt = env.run_expert(s, mem, steps=chunk, record=True, **noise)
         for c0 in range(0, budget, chunk):
             if not bufs:
                 break
@@ -113,7 +119,7 @@ def rollouts(
             # the writer's), so the device simulates while the host works; at a batch's end
             # one chunk more than needed is simulated and dropped.
             if c0 + chunk < budget:
-                nxt = env.run_expert(s, mem, steps=chunk, record=True)
+                nxt = env.run_expert(s, mem, steps=chunk, record=True, **noise)
             ran += chunk
             report(chunk)
             obs = {k: np.asarray(v) for k, v in obs.items()}

@@ -136,7 +136,8 @@ class BatchedEnv:
         self.step = jax.jit(self._step)
         self.run_chunk = jax.jit(self._run_chunk, static_argnames=("record_video",))
         self.run_expert = jax.jit(
-            self._run_expert, static_argnames=("steps", "record", "record_video")
+            self._run_expert,
+            static_argnames=("steps", "record", "record_video", "noise_hold"),
         )
         self.settle = jax.jit(self._settle, static_argnames=("steps",))
         self.observe = jax.jit(self._observe)
@@ -305,27 +306,52 @@ class BatchedEnv:
         steps: int,
         record: bool = False,
         record_video: bool = False,
+        action_noise: float | jnp.ndarray = 0.0,
+        noise_hold: int = 1,
     ):
         """``steps`` closed-loop control steps of the scripted experts.
 
         Returns ``(state, memory, actions (T, N, 7), observations, frames)``; with
         ``record`` the observation before every step is rendered (dict of (T, N, ...)),
         else None; ``frames`` as in :meth:`run_chunk`.
+
+        ``action_noise`` > 0 executes the expert's action plus Gaussian noise of that
+        standard deviation (action units, on the six motion dimensions, clipped to
+        [-1, 1]; the gripper command is left alone) while ``actions`` stays the expert's
+        own, clean (noise injection as in DART, Laskey et al. 2017, and MimicGen's data
+        generation): the expert then corrects from states a policy's errors lead to,
+        and the demonstrations show the correction. One draw is held for ``noise_hold``
+        control steps (1: white; the policy's chunk length: a drift like an open-loop
+        chunk's bias). The draw depends only on the episode's key and step.
         """
         cfg = self.config.control
+        noise_hold = int(noise_hold)
+        if noise_hold < 1:
+            raise ValueError(f"noise_hold must be >= 1, got {noise_hold}")
 
         def body(carry, _):
             s, mem = carry
             obs = self._observe(s) if record else None
             priv = self._privileged(s)
             a, mem = jax.vmap(lambda p, m: experts.act(cfg, p, m))(priv, mem)
-            a = _hold_if_done(s, a)  # what the step below executes
-            s = self._step(s, a)
+            a = _hold_if_done(s, a)  # the label; the step below executes it plus the noise
+            s = self._step(s, _hold_if_done(s, self._noisy(s, a, action_noise, noise_hold)))
             frame = self._video_frame(s) if record_video else None
             return (s, mem), (a, obs, frame)
 
         (s, mem), (acts, obs, frames) = jax.lax.scan(body, (s, mem), None, length=steps)
         return s, mem, acts, obs, frames
+
+    @staticmethod
+    def _noisy(s: EnvState, a: jnp.ndarray, std, hold: int) -> jnp.ndarray:
+        """(N, 7) ``a`` plus the execution noise of :meth:`run_expert` (``a`` itself,
+        exactly, at std 0)."""
+        keys = jax.vmap(lambda k, t: jax.random.fold_in(jax.random.fold_in(k, _NOISE_TAG), t))(
+            s.key, s.t // hold
+        )
+        n = jax.vmap(lambda k: jax.random.normal(k, (6,), a.dtype))(keys)
+        noisy = a.at[:, :6].set(jnp.clip(a[:, :6] + std * n, -1.0, 1.0))
+        return jnp.where(std > 0, noisy, a)
 
     def expert_memory(self, s: EnvState) -> experts.ExpertMemory:
         """Fresh expert memory for every world of ``s``."""
@@ -380,6 +406,11 @@ class BatchedEnv:
             "constraints": int(np.max(np.asarray(impl.nefc))),
             "constraints_capacity": self.config.constraints_per_world,
         }
+
+
+# Folded into an episode's key for the expert's execution noise (the observation noise
+# folds in the step alone: the streams stay apart).
+_NOISE_TAG = 0x6E6F6973
 
 
 def _hold_if_done(s: EnvState, action: jnp.ndarray) -> jnp.ndarray:

@@ -400,7 +400,14 @@ def run(
                 continue
             if is_expert:  # experts act inside the jitted rollout: physics and policy at once
                 s, mem, _, _, fr = clock.run(
-                    "physics", env.run_expert, s, mem, steps=cfg.chunk, record_video=rec
+                    "physics",
+                    env.run_expert,
+                    s,
+                    mem,
+                    steps=cfg.chunk,
+                    record_video=rec,
+                    action_noise=policy.action_noise,
+                    noise_hold=policy.noise_hold,
                 )
             else:
                 obs = clock.run("render", view, s)

@@ -211,9 +211,23 @@ class RandomPolicy:
 
 class ExpertPolicy:
     """Marker for the scripted experts (closed loop on privileged state, per control
-    step, inside the jitted rollout): the upper bound of the suite."""
+    step, inside the jitted rollout): the upper bound of the suite.
+
+    ``action_noise`` > 0 executes every action with Gaussian noise of that standard
+    deviation (action units, motion dimensions; one draw held for ``noise_hold`` steps;
+    :meth:`gam_jax.sim.env.BatchedEnv.run_expert`): how far an expert's success survives
+    execution errors of a given size, e.g. before writing noise-injected demonstrations.
+    """
 
     name = "expert"
+
+    def __init__(self, action_noise: float = 0.0, noise_hold: int = 1):
+        if not action_noise >= 0:
+            raise ValueError(f"expert action_noise must be >= 0, got {action_noise}")
+        if int(noise_hold) < 1:
+            raise ValueError(f"expert noise_hold must be >= 1, got {noise_hold}")
+        self.action_noise = float(action_noise)
+        self.noise_hold = int(noise_hold)
 
     def reset(self, instructions: Sequence[str]) -> None:  # noqa: D102 - nothing to reset
         pass

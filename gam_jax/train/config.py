@@ -248,13 +248,22 @@ class DemoConfig:
     suite: str = "all"
     """Task suite or comma-separated task names to demonstrate (``all``: the ten tasks;
     fewer make smoke tests and rehearsals short)."""
+    action_noise: float = 0.0
+    """Noise injection: the experts execute their actions plus Gaussian noise of this
+    standard deviation (action units, the six motion dimensions) while the recorded
+    actions stay their own, so the demonstrations show corrections from off-course states
+    (``make_demos.py --action-noise``). 0: clean execution."""
+    noise_hold: int = 1
+    """Control steps each noise draw is held for (1: white; 8: a chunk-long drift)."""
 
     def __post_init__(self):
-        for f in ("episodes", "num_envs"):
+        for f in ("episodes", "num_envs", "noise_hold"):
             if not isinstance(getattr(self, f), int) or getattr(self, f) < 1:
                 _bad(self, f, "must be an int >= 1")
         if not isinstance(self.image_size, int) or self.image_size < 8:
             _bad(self, "image_size", "must be an int >= 8")
+        if not isinstance(self.action_noise, int | float) or not 0 <= self.action_noise <= 1:
+            _bad(self, "action_noise", "must be a number in [0, 1]")
 
 
 def demo_image_size(cfg: TrainConfig) -> int:

@@ -61,6 +61,23 @@ def main(out: str, envs: int, size: int, episodes: int, robot: str) -> None:
     res["det_qpos0"] = np.asarray(env.reset(keys, all_tasks, none, zero).data.qpos)
     res["chunk_t"] = np.asarray(s.t)
 
+    # 2b. Execution noise of the experts (noise injection): at 0 it is the clean expert,
+    # bit for bit; above 0 the executed path differs, the first label does not (the noise
+    # acts on the execution only), and the same keys give the same noisy run.
+    s0 = env.reset(keys, all_tasks, none, zero)
+    m0 = env.expert_memory(s0)
+    runs = {}
+    for tag, kw in (
+        ("default", {}),
+        ("zero", {"action_noise": 0.0}),
+        ("noisy", {"action_noise": 0.3}),
+    ):
+        for rep in ("a", "b"):
+            s1, _, a1, _, _ = env.run_expert(s0, m0, steps=8, **kw)
+            runs[f"{tag}_{rep}"] = (np.asarray(s1.data.qpos), np.asarray(a1))
+    for k, (q, a) in runs.items():
+        res[f"noise_{k}_qpos"], res[f"noise_{k}_actions"] = q, a
+
     # 3. Rendering conventions at the nominal start of every task.
     s = env.reset(keys, all_tasks, none, zero)
     obs = env.observe(s)

@@ -18,6 +18,7 @@ class _Env:
         self.num_envs = num_envs
         self.renderer = object()
         self.config = types.SimpleNamespace(depth=True, control=None)
+        self.noise = set()  # the (action_noise, noise_hold) of every run_expert call
 
     def reset(self, keys, task, *_):
         return types.SimpleNamespace(calls=0, done=np.zeros(self.num_envs, bool))
@@ -25,7 +26,8 @@ class _Env:
     def expert_memory(self, s):
         return None
 
-    def run_expert(self, s, mem, steps, record):
+    def run_expert(self, s, mem, steps, record, action_noise, noise_hold):
+        self.noise.add((action_noise, noise_hold))
         n = s.calls + 1
         done = (np.arange(self.num_envs) % 3) + 1 <= n
         s = types.SimpleNamespace(
@@ -47,6 +49,15 @@ def test_rollouts_report_control_steps_as_they_run():
     assert reported[:3] == [chunk] * 3 and reported[4:6] == [chunk] * 2 and len(reported) == 7
     limit = int(tasks.max_steps_table()[tasks.task_ids(names)].max())
     assert budget == 2 * (-(-limit // chunk) * chunk)
+
+
+def test_rollouts_pass_the_execution_noise_to_every_chunk():
+    env = _Env(4)
+    list(demos.rollouts(env, ("lift_can",), 2, chunk=8))
+    assert env.noise == {(0.0, 1)}
+    env = _Env(4)
+    list(demos.rollouts(env, ("lift_can",), 2, chunk=8, action_noise=0.05, noise_hold=8))
+    assert env.noise == {(0.05, 8)}
 
 
 def test_skipped_batches_report_their_budget():

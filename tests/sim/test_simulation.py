@@ -136,3 +136,19 @@ def test_arm_links_stop_on_the_table_in_mjx(res):
     leaves it resting on the table (or a fixture) in every world, the hand clear."""
     assert (res["push_link6_low"] > -0.002).all(), res["push_link6_low"]
     assert (res["push_hand_z"] > 0.1).all(), res["push_hand_z"]
+
+
+def test_expert_execution_noise_changes_the_path_not_the_labels(res):
+    """``run_expert(action_noise=...)``: noise 0 is the clean expert exactly; 0.3 moves
+    the arm elsewhere while the first recorded action (taken before any noise acted) is
+    the clean one; the recorded gripper commands stay {-1, 1}; reproducible by key."""
+    for k in ("qpos", "actions"):
+        np.testing.assert_array_equal(res[f"noise_default_a_{k}"], res[f"noise_zero_a_{k}"])
+        np.testing.assert_array_equal(res[f"noise_noisy_a_{k}"], res[f"noise_noisy_b_{k}"])
+    clean, noisy = res["noise_zero_a_actions"], res["noise_noisy_a_actions"]  # (T, N, 7)
+    np.testing.assert_array_equal(noisy[0], clean[0])
+    assert np.abs(noisy[1:, :, :6] - clean[1:, :, :6]).max() > 1e-3
+    assert set(np.unique(noisy[..., 6])) <= {-1.0, 1.0}
+    assert np.abs(noisy[..., :6]).max() <= 1.0
+    moved = np.abs(res["noise_noisy_a_qpos"] - res["noise_zero_a_qpos"]).max(axis=1)
+    assert (moved > 1e-4).mean() > 0.9, moved

@@ -64,3 +64,38 @@ def test_demonstrations_of_the_old_proprio_convention_are_refused(tmp_path):
         pretrain.check_demo_convention(tmp_path)
     (d / "make_demos.json").write_text('{"proprio_rotation": "rotvec_down"}')
     pretrain.check_demo_convention(tmp_path)  # the current convention passes
+
+
+def test_demonstrations_of_other_execution_noise_are_refused(tmp_path):
+    d = tmp_path / "gam_sim" / "1.0.0"
+    d.mkdir(parents=True)
+    clean = '{"proprio_rotation": "rotvec_down", "args": {"episodes": 3}}'  # before the option
+    (d / "make_demos.json").write_text(clean)
+    cfg = get_config("demo")
+    pretrain.check_demo_convention(tmp_path, cfg.demos)  # clean and clean
+    noisy = dataclasses.replace(cfg.demos, action_noise=0.1, noise_hold=8)
+    with pytest.raises(
+        UserError, match=r"--action-noise 0.0 --noise-hold 1.*--demos.action-noise 0.1"
+    ):
+        pretrain.check_demo_convention(tmp_path, noisy)
+    (d / "make_demos.json").write_text(
+        '{"proprio_rotation": "rotvec_down", "args": {"action_noise": 0.1, "noise_hold": 8}}'
+    )
+    pretrain.check_demo_convention(tmp_path, noisy)
+    with pytest.raises(UserError, match="--noise-hold 8"):
+        pretrain.check_demo_convention(tmp_path, dataclasses.replace(noisy, noise_hold=1))
+    with pytest.raises(UserError, match="--action-noise 0.1"):
+        pretrain.check_demo_convention(tmp_path, cfg.demos)
+
+
+def test_demo_command_passes_the_execution_noise(tmp_path):
+    cfg = get_config("first-hour-gpu")
+    assert "--action-noise" not in pretrain.demo_command(cfg, tmp_path)
+    cfg = cfg.replace(demos=dataclasses.replace(cfg.demos, action_noise=0.05, noise_hold=8))
+    cmd = pretrain.demo_command(cfg, tmp_path)
+    i = cmd.index("--action-noise")
+    assert cmd[i + 1 : i + 4] == ["0.05", "--noise-hold", "8"]
+    with pytest.raises(ValueError, match="action_noise"):
+        dataclasses.replace(cfg.demos, action_noise=-0.1)
+    with pytest.raises(ValueError, match="noise_hold"):
+        dataclasses.replace(cfg.demos, noise_hold=0)
