@@ -5,7 +5,11 @@ every task in a batch). A phase names a reference point (an object, a fixture, t
 drawer handle, the hand position when the phase began, or a pushing point), an offset,
 the gripper command, a speed limit, a yaw rule and an exit test; the expert moves the
 fingertips toward the phase's target and advances when the test passes (or the phase
-times out). Actions follow :mod:`gam_jax.sim.controller`'s convention.
+times out). A phase that carries an object names it (``held``): if the object is more
+than ``LOST_DIST`` from the fingertips there (a missed grasp, a drop), the expert goes
+back ``retry`` phases to pick it up again, so execution errors (noise injection) give
+demonstrations of recovering, not of carrying nothing to the target. Actions follow
+:mod:`gam_jax.sim.controller`'s convention.
 """
 
 from __future__ import annotations
@@ -62,6 +66,9 @@ OPEN_GOAL, CLOSED_GOAL = 0.14, 0.003
 # one control step, so a full correction would overshoot.
 POS_GAIN, ROT_GAIN, MAX_ROT = 0.6, 0.5, 0.6
 CARRY_SPEED = 0.45  # of pos_scale per step while holding an object (~0.45 m/s)
+# An object held is within ~1 cm of the fingertip point (grasped 2-4 mm above its centre);
+# 4 cm (a cube's side) away, it is not in the hand.
+LOST_DIST = 0.04
 
 
 class Phase(NamedTuple):
@@ -74,6 +81,8 @@ class Phase(NamedTuple):
     yaw: int = YAW_KEEP
     until: int = UNTIL_REACH
     timeout: int = 60
+    held: int = -1  # object that must stay in the hand during this phase (-1: none)
+    retry: int = 0  # phases to go back when it is not (to the pick's approach)
 
 
 def _pick(obj: int, dz: float) -> list[Phase]:
@@ -83,14 +92,15 @@ def _pick(obj: int, dz: float) -> list[Phase]:
         Phase(obj, (0, 0, dz + 0.03), 0, 0.4, 0.008, yaw=y),
         Phase(obj, (0, 0, dz), 0, 0.2, 0.005, yaw=y, timeout=40),
         Phase(REF_START, (0, 0, 0), 1, 0.2, 1.0, wait=8),
-        Phase(REF_START, (0, 0, 0.12), 1, 0.4, 0.02),
+        Phase(REF_START, (0, 0, 0.12), 1, 0.4, 0.02, held=obj, retry=4),
     ]
 
 
-def _place(ref: int, x: float, y: float, z: float) -> list[Phase]:
+def _place(obj: int, ref: int, x: float, y: float, z: float) -> list[Phase]:
+    """Carries ``obj`` (picked by the :func:`_pick` just before) to ``ref`` + offset."""
     return [
-        Phase(ref, (x, y, z + 0.08), 1, CARRY_SPEED, 0.015),
-        Phase(ref, (x, y, z), 1, 0.3, 0.006, timeout=40),
+        Phase(ref, (x, y, z + 0.08), 1, CARRY_SPEED, 0.015, held=obj, retry=5),
+        Phase(ref, (x, y, z), 1, 0.3, 0.006, timeout=40, held=obj, retry=6),
         Phase(REF_START, (0, 0, 0), 0, 0.2, 1.0, wait=6),
         Phase(REF_START, (0, 0, 0.10), 0, 0.5, 0.02),
     ]
@@ -105,16 +115,16 @@ _BASKET_Z = 0.09
 _FIX = {PLATE: REF_FIX + PLATE, BASKET: REF_FIX + BASKET}
 
 PROGRAMS: dict[str, list[Phase]] = {
-    "red_cube_on_plate": _pick(RED, _CUBE) + _place(_FIX[PLATE], 0, 0, _PLATE_Z[RED]),
-    "can_on_plate": _pick(CAN, _CAN_DZ) + _place(_FIX[PLATE], 0, 0, _PLATE_Z[CAN]),
-    "block_on_plate": _pick(BLOCK, _BLOCK_DZ) + _place(_FIX[PLATE], 0, 0, _PLATE_Z[BLOCK]),
-    "stack_green_on_blue": _pick(GREEN, _CUBE) + _place(BLUE, 0, 0, 0.050),
-    "blue_cube_in_basket": _pick(BLUE, _CUBE) + _place(_FIX[BASKET], 0, 0, _BASKET_Z),
+    "red_cube_on_plate": _pick(RED, _CUBE) + _place(RED, _FIX[PLATE], 0, 0, _PLATE_Z[RED]),
+    "can_on_plate": _pick(CAN, _CAN_DZ) + _place(CAN, _FIX[PLATE], 0, 0, _PLATE_Z[CAN]),
+    "block_on_plate": _pick(BLOCK, _BLOCK_DZ) + _place(BLOCK, _FIX[PLATE], 0, 0, _PLATE_Z[BLOCK]),
+    "stack_green_on_blue": _pick(GREEN, _CUBE) + _place(GREEN, BLUE, 0, 0, 0.050),
+    "blue_cube_in_basket": _pick(BLUE, _CUBE) + _place(BLUE, _FIX[BASKET], 0, 0, _BASKET_Z),
     "two_cubes_in_basket": (
         _pick(RED, _CUBE)
-        + _place(_FIX[BASKET], 0, -0.035, _BASKET_Z)
+        + _place(RED, _FIX[BASKET], 0, -0.035, _BASKET_Z)
         + _pick(GREEN, _CUBE)
-        + _place(_FIX[BASKET], 0, 0.035, _BASKET_Z)
+        + _place(GREEN, _FIX[BASKET], 0, 0.035, _BASKET_Z)
     ),
     "block_to_region": [
         Phase(REF_PUSH_BEHIND, (0, 0, 0.08), 1, 0.6, 0.015, yaw=YAW_PUSH),
@@ -138,7 +148,8 @@ PROGRAMS: dict[str, list[Phase]] = {
         Phase(REF_FIN_PUSH, (0, 0, 0), 1, 0.25, 0.001, until=UNTIL_CLOSED, timeout=100),
         Phase(REF_START, (0, 0, 0.10), 1, 0.5, 0.02),
     ],
-    "lift_can": _pick(CAN, _CAN_DZ) + [Phase(REF_START, (0, 0, 0), 1, 0.2, 0.0, wait=10**6)],
+    "lift_can": _pick(CAN, _CAN_DZ)
+    + [Phase(REF_START, (0, 0, 0), 1, 0.2, 0.0, wait=10**6, held=CAN, retry=5)],
 }
 MISSING = sorted(set(TASK_NAMES) - set(PROGRAMS))
 if MISSING:
@@ -287,6 +298,10 @@ def act(cfg: ControlConfig, p: Privileged, mem: ExpertMemory) -> tuple[jnp.ndarr
     done = ((progress < ph["tol"]) & (t >= ph["wait"])) | (t >= ph["timeout"])
     last = jnp.asarray(TABLE["length"])[task]  # index of the hold phase
     nxt = jnp.where(done, jnp.minimum(mem.phase + 1, last), mem.phase)
+    held = p.obj_pos[jnp.clip(ph["held"], 0, N_OBJ - 1)]
+    lost = (ph["held"] >= 0) & (jnp.linalg.norm(held - p.eef_pos) > LOST_DIST)
+    nxt = jnp.where(lost, mem.phase - ph["retry"], nxt)
+    done = done | lost
     new = ExpertMemory(
         phase=nxt,
         t=jnp.where(done, 0, t),
