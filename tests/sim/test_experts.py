@@ -1,5 +1,6 @@
 """The scripted experts' phase machine on hand-made privileged states (no physics)."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -9,6 +10,8 @@ from gam_jax.sim.controller import ControlConfig
 from gam_jax.sim.state import Privileged
 
 CFG = ControlConfig()
+# One compile for every call below (eager, each call of act took ~6 s here).
+_act = jax.jit(experts.act, static_argnums=0)
 
 
 def _state(task: str, obj_pos, eef_pos) -> Privileged:
@@ -49,11 +52,11 @@ def test_a_lost_object_sends_the_expert_back_to_its_approach(phase):
     cube = np.array([0.45, 0.0, 0.83])
     p = _state("red_cube_on_plate", cube, cube + [0.0, 0.0, 0.10])  # the hand 10 cm above it
     p = p._replace(obj_pos=p.obj_pos.at[RED].set(cube))
-    a, m = experts.act(CFG, p, _memory(phase, p))
+    a, m = _act(CFG, p, _memory(phase, p))
     assert int(m.phase) == 0 and int(m.t) == 0  # back to "above the cube, gripper open"
     np.testing.assert_allclose(np.asarray(m.start), np.asarray(p.eef_pos))
     held = p._replace(obj_pos=p.obj_pos.at[RED].set(p.eef_pos))  # the cube in the hand
-    _, m = experts.act(CFG, held, _memory(phase, held))
+    _, m = _act(CFG, held, _memory(phase, held))
     assert int(m.phase) in (phase, phase + 1)  # carries on
 
 
@@ -62,7 +65,7 @@ def test_phases_without_an_object_in_hand_never_retry():
     p = _state("red_cube_on_plate", cube, cube + [0.0, 0.0, 0.10])
     p = p._replace(obj_pos=p.obj_pos.at[RED].set(cube))
     for phase in (1, 2, 3, 7, 8):  # approach, descend, close; release, retreat
-        _, m = experts.act(CFG, p, _memory(phase, p))
+        _, m = _act(CFG, p, _memory(phase, p))
         assert int(m.phase) in (phase, phase + 1), phase
 
 
