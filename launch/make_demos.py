@@ -5,8 +5,10 @@
 writes ``<out>/gam_sim/1.0.0/`` (both cameras, depth as uint16 PNG mm, intrinsics and
 camera-to-world extrinsics, proprio, actions in metres / radians with gripper +1 close,
 language), readable through the data pipeline as dataset ``gam_sim``. Re-running an
-interrupted command resumes it (episodes already committed are skipped); a complete dataset
-is only rewritten with ``--overwrite``. A summary with the expert's success per task lands in
+interrupted command resumes it (episodes already committed are skipped; a resume that asks
+for other episode content, ``--seed --robot --action-noise --noise-hold``, is refused:
+``make_demos.started.json`` records what the set began with); a complete dataset is only
+rewritten with ``--overwrite``. A summary with the expert's success per task lands in
 ``<out>/gam_sim/1.0.0/make_demos.json``. ``--arrayrecord DIR`` also writes the episodes as
 the episode records the grain data backend reads (``DIR/gam_sim/1.0.0/``,
 ``gam_jax.data.sim_records``: the trajectories converting the RLDS copy would give);
@@ -74,6 +76,38 @@ class Args:
     beyond two, at most 8 (none on a 2-core machine); 0: the writer thread encodes."""
 
 
+# What decides an episode's content: a resumed run must ask for the same, or the set would
+# mix two kinds of episodes (e.g. clean and noise-injected ones) without saying so.
+CONTENT_ARGS = ("robot", "seed", "action_noise", "noise_hold")
+STARTED_FILE = "make_demos.started.json"
+
+
+def check_resume(out_dir, args: Args) -> None:
+    """Refuses to resume a part-written set begun with other content settings
+    (:data:`CONTENT_ARGS`, recorded in ``STARTED_FILE`` when it began; a set begun before
+    the file existed is not checked), then records this run's. With ``--overwrite`` the
+    writers have cleared the set: nothing to compare."""
+    from pathlib import Path
+
+    from gam_jax.utils.cli import UserError
+    from gam_jax.utils.files import read_json
+
+    f = Path(out_dir) / STARTED_FILE
+    want = {k: getattr(args, k) for k in CONTENT_ARGS}
+    if f.is_file() and not args.overwrite:
+        got = read_json(f)
+        diff = {k: (got.get(k), v) for k, v in want.items() if k in got and got[k] != v}
+        if diff:
+            said = ", ".join(f"--{k.replace('_', '-')} {a} (now {b})" for k, (a, b) in diff.items())
+            raise UserError(
+                f"{out_dir}: a part-written set begun with {said}; resume it with the same "
+                "options, or pass --overwrite to start again"
+            )
+    from gam_jax.sim.evaluator import write_json
+
+    write_json(f, want)
+
+
 def encoder_count(args: Args) -> int:
     """The processes that encode the records (``Args.encode_workers``; 0 with RLDS, whose
     writer encodes its own frames)."""
@@ -132,6 +166,8 @@ def main(args: Args) -> int:
                     overwrite=args.overwrite,
                 )
             )
+        for w in writers:
+            check_resume(w.dir, args)
     attempts = {n: 0 for n in names}
     wins = {n: 0 for n in names}
     t0 = time.time()
