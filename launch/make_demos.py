@@ -89,11 +89,13 @@ def check_resume(out_dir, args: Args) -> None:
     writers have cleared the set: nothing to compare."""
     from pathlib import Path
 
+    from gam_jax.sim.policies import execution_noise
     from gam_jax.utils.cli import UserError
     from gam_jax.utils.files import read_json
 
     f = Path(out_dir) / STARTED_FILE
     want = {k: getattr(args, k) for k in CONTENT_ARGS}
+    want["action_noise"], want["noise_hold"] = execution_noise(args.action_noise, args.noise_hold)
     if f.is_file() and not args.overwrite:
         got = read_json(f)
         diff = {k: (got.get(k), v) for k, v in want.items() if k in got and got[k] != v}

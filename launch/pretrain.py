@@ -128,6 +128,7 @@ def check_demo_convention(root: Path, demos=None) -> None:
     proprio in its evaluation. With ``demos`` (the run's ``DemoConfig``), also those
     written with other execution noise than it asks for (none recorded = clean): reusing
     clean demonstrations for a noise-injection run would quietly train on the wrong data."""
+    from gam_jax.sim.policies import execution_noise
     from gam_jax.sim.state import PROPRIO_ROTATION
     from gam_jax.utils.cli import UserError
     from gam_jax.utils.files import read_json
@@ -144,10 +145,8 @@ def check_demo_convention(root: Path, demos=None) -> None:
         if demos is None:
             continue
         args = info.get("args", {})
-        noise = (float(args.get("action_noise", 0.0)), int(args.get("noise_hold", 1)))
-        want = (float(demos.action_noise), int(demos.noise_hold))
-        if noise[0] == want[0] == 0.0:
-            continue  # clean either way: the hold does not matter
+        noise = execution_noise(args.get("action_noise", 0.0), args.get("noise_hold", 1))
+        want = execution_noise(demos.action_noise, demos.noise_hold)
         if noise != want:
             raise UserError(
                 f"{f}: these demonstrations were written with --action-noise {noise[0]} "

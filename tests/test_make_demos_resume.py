@@ -37,3 +37,8 @@ def test_a_setting_the_record_lacks_is_not_compared(tmp_path):
     make_demos.check_resume(tmp_path, make_demos.Args(action_noise=0.1))
     with pytest.raises(UserError, match="--action-noise 0.1"):
         make_demos.check_resume(tmp_path, make_demos.Args())
+
+
+def test_clean_sets_resume_whatever_hold_was_asked(tmp_path):
+    make_demos.check_resume(tmp_path, make_demos.Args(noise_hold=8))  # clean: recorded as hold 1
+    make_demos.check_resume(tmp_path, make_demos.Args())

@@ -209,6 +209,14 @@ class RandomPolicy:
         return self.rng.uniform(-1.0, 1.0, (n, self.chunk, 7)).astype(np.float32)
 
 
+def execution_noise(action_noise: float, noise_hold: int) -> tuple[float, int]:
+    """The experts' execution noise as an episode's content sees it: ``(std, hold)``, and
+    ``(0.0, 1)`` for any clean setting (the hold means nothing without noise). Records of
+    it are compared in this form (a demonstration set reused or resumed)."""
+    std = float(action_noise)
+    return (std, int(noise_hold)) if std > 0 else (0.0, 1)
+
+
 class ExpertPolicy:
     """Marker for the scripted experts (closed loop on privileged state, per control
     step, inside the jitted rollout): the upper bound of the suite.
